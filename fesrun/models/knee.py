@@ -1,0 +1,206 @@
+r"""Knee extension model of the source's chapter 2 (eq. 2.1-2.5) in the shank frame of eq. 4.6.
+
+Angles
+------
+Two angles describe the same shank (ERRATA "Sign of the passive torque"):
+
+* ``phi`` -- the anatomical knee angle in rad: 0 at full extension, flexion positive.
+  It is what the rig's encoder reports and what protocols speak in (``knee_deg``).
+* ``theta`` -- the shank angle of eq. 4.1/4.6 in rad, positive towards extension:
+  :math:`\phi = \pi/2 - \theta - \theta_{eq}`, :math:`\dot\phi = -\dot\theta`.
+  :math:`\theta + \theta_{eq}` is the shank's angle from hanging vertically, so gravity is
+  :math:`-\beta\sin(\theta+\theta_{eq}) = -\beta\cos\phi` (per unit inertia).
+
+The shank equation, derived once (ERRATA) and used everywhere in fesrun, in the theta direction:
+
+.. math:: J\ddot\theta = -m g l_c \sin(\theta + \theta_{eq}) + \tau_p(\phi, \dot\phi) + \tau_a + \tau_{ext}
+
+``tau_p`` of eq. 2.2 is the torque resisting an increase of ``phi`` (a spring towards ``phi0``
+with damping), hence it pushes ``theta`` up: ``+tau_p`` in the theta direction. This is eq. 4.1/4.6;
+eq. 2.1, 5.1, 6.1 and 6.7 print other signs. With Table 2.1's participant 1 the relaxed shank then
+rests near ``theta = -18.5 deg`` (``phi = 84.7 deg``), as ERRATA "Passive rest angle" says.
+
+Every function takes floats or numpy arrays. The ``ops`` argument picks the maths module:
+:data:`NUMPY` (default, vectorised) or :data:`SCALAR` (Python's ``math``, ~10x faster on floats,
+used by the simulator's inner loop). The physics is written once.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from types import SimpleNamespace
+
+import numpy as np
+
+HALF_PI = 0.5 * math.pi
+
+NUMPY = SimpleNamespace(sin=np.sin, cos=np.cos, exp=np.exp, maximum=np.maximum, minimum=np.minimum,
+                        where=np.where)
+SCALAR = SimpleNamespace(sin=math.sin, cos=math.cos, exp=math.exp, maximum=max, minimum=min,
+                         where=lambda cond, a, b: a if cond else b)
+
+
+@dataclass(frozen=True)
+class KneeParams:
+    r"""Subject-specific knee parameters, Table 2.1 names.
+
+    Attributes
+    ----------
+    alpha : float
+        :math:`1/J` in 1/(kg m^2), J the shank-and-foot inertia about the knee. Test 4.
+    beta : float
+        :math:`m g l_c / J` in 1/s^2 (Table 2.1's "N/kg m^2"). Tests 2 and 4.
+    theta_eq : float
+        Offset in rad between the eq. 4.6 shank angle and the anatomical angle,
+        :math:`\phi = \pi/2 - \theta - \theta_{eq}`. A coordinate convention: it cancels in the
+        physics and no test can measure it (see ``fesrun.identify``).
+    phi0 : float
+        Rest angle of the linear passive stiffness in rad (eq. 2.2). Test 2.
+    d1, d3, d5 : float
+        Passive stiffness coefficients in N m (eq. 2.2). Test 2.
+    d2 : float
+        Passive damping in N m s/rad (eq. 2.2). Test 4.
+    d4, d6 : float
+        Exponents in 1/rad of hyperflexion (``d4 > 0``) and hyperextension (``d6 < 0``). Test 2.
+    c0, c1, c2 : float
+        Torque-length parabola in N m, N m/rad, N m/rad^2 (eq. 2.4). Test 3.
+    c3 : float
+        Torque-velocity slope in s/rad (eq. 2.5). Test 5.
+    c4 : float or None
+        Eccentric plateau of eq. 2.5 (dimensionless). The source's tables don't give it; ``None``
+        leaves the linear branch unbounded above (as eq. 4.3 does).
+    """
+
+    alpha: float
+    beta: float
+    theta_eq: float
+    phi0: float
+    d1: float
+    d2: float
+    d3: float
+    d4: float
+    d5: float
+    d6: float
+    c0: float
+    c1: float
+    c2: float
+    c3: float
+    c4: float | None = None
+
+    @property
+    def mgl(self) -> float:
+        """Gravity moment amplitude :math:`m g l_c` in N m (``beta / alpha``)."""
+        return self.beta / self.alpha
+
+    @classmethod
+    def names(cls) -> list[str]:
+        """Return the parameter names in file order."""
+        return [f.name for f in fields(cls)]
+
+
+def anatomical_angle(theta, theta_eq: float):
+    r"""Return the anatomical knee angle :math:`\phi = \pi/2 - \theta - \theta_{eq}` in rad."""
+    return HALF_PI - theta - theta_eq
+
+
+def shank_angle(phi, theta_eq: float):
+    r"""Return the eq. 4.6 shank angle :math:`\theta = \pi/2 - \phi - \theta_{eq}` in rad."""
+    return HALF_PI - phi - theta_eq
+
+
+def passive_torque(phi, phi_dot, p: KneeParams, ops=NUMPY):
+    r"""Return the passive knee torque of eq. 2.2 in N m.
+
+    .. math:: \tau_p = d_1(\phi - \phi_0) + d_2\dot\phi + d_3 e^{d_4\phi} - d_5 e^{d_6\phi}
+
+    Parameters
+    ----------
+    phi : float or ndarray
+        Anatomical knee angle in rad (0 = full extension, flexion positive).
+    phi_dot : float or ndarray
+        Its rate in rad/s.
+    p : KneeParams
+        ``d1..d6`` and ``phi0``.
+    ops : namespace
+        :data:`NUMPY` or :data:`SCALAR`.
+
+    Returns
+    -------
+    float or ndarray
+        Torque in N m resisting an increase of ``phi`` (i.e. acting towards extension when positive).
+    """
+    return (p.d1 * (phi - p.phi0) + p.d2 * phi_dot
+            + p.d3 * ops.exp(p.d4 * phi) - p.d5 * ops.exp(p.d6 * phi))
+
+
+def passive_stiffness(phi, p: KneeParams, ops=NUMPY):
+    r"""Return :math:`\partial\tau_p/\partial\phi` of eq. 2.2 in N m/rad."""
+    return p.d1 + p.d3 * p.d4 * ops.exp(p.d4 * phi) - p.d5 * p.d6 * ops.exp(p.d6 * phi)
+
+
+def torque_length(phi, p: KneeParams):
+    r"""Return the torque-length relationship of eq. 2.4, :math:`c_2\phi^2 + c_1\phi + c_0`, in N m."""
+    return (p.c2 * phi + p.c1) * phi + p.c0
+
+
+def torque_length_slope(phi, p: KneeParams):
+    r"""Return :math:`d\psi_l/d\phi = 2c_2\phi + c_1` in N m/rad."""
+    return 2.0 * p.c2 * phi + p.c1
+
+
+def torque_velocity(phi_dot, p: KneeParams, ops=NUMPY):
+    r"""Return the torque-velocity factor of eq. 2.5 (ERRATA: a function of :math:`\dot\phi`).
+
+    .. math:: \psi_v = \min(\max(0,\ 1 + c_3\dot\phi),\ c_4)
+
+    ``phi_dot`` in rad/s; positive (flexion) lengthens the quadriceps and raises the factor.
+    Without ``c4`` the upper branch is unbounded, as in eq. 4.3.
+    """
+    psi = ops.maximum(0.0, 1.0 + p.c3 * phi_dot)
+    if p.c4 is not None:
+        psi = ops.minimum(psi, p.c4)
+    return psi
+
+
+def torque_velocity_slope(phi_dot, p: KneeParams, ops=NUMPY):
+    r"""Return :math:`d\psi_v/d\dot\phi` of eq. 2.5 in s/rad (0 on the clipped branches)."""
+    lin = 1.0 + p.c3 * phi_dot
+    inside = (lin > 0.0) if p.c4 is None else ((lin > 0.0) & (lin < p.c4))
+    return ops.where(inside, p.c3, 0.0)
+
+
+def active_torque(phi, phi_dot, activation, fitness, p: KneeParams, ops=NUMPY):
+    r"""Return the quadriceps torque of eq. 2.3 with fatigue, :math:`\psi_l\psi_v a \mu`, in N m.
+
+    ``activation`` and ``fitness`` (the fatigue state :math:`\mu` of eq. 3.6) are in [0, 1].
+    The fatigue factor multiplies the active torque as in eq. 3.2 and eq. 6.3.
+    """
+    return torque_length(phi, p) * torque_velocity(phi_dot, p, ops) * activation * fitness
+
+
+def gravity_torque(phi, p: KneeParams, ops=NUMPY):
+    r"""Return gravity's torque on the shank in the theta direction, :math:`-m g l_c\cos\phi`, in N m."""
+    return -p.mgl * ops.cos(phi)
+
+
+def load_cell_torque(phi, phi_dot, activation, fitness, p: KneeParams, phi_ddot=0.0, ops=NUMPY):
+    r"""Return the torque the shank exerts on a fixture that holds it, in N m, extension positive.
+
+    .. math:: \tau_{cell} = \tau_a + \tau_p - m g l_c\cos\phi + J\ddot\phi
+
+    The fixture imposes ``phi(t)``; the load cell carries whatever the shank's own torques do not
+    spend on accelerating it (``J phi_ddot`` in the phi direction is ``-J theta_ddot``).
+    """
+    return (active_torque(phi, phi_dot, activation, fitness, p, ops) + passive_torque(phi, phi_dot, p, ops)
+            + gravity_torque(phi, p, ops) + phi_ddot / p.alpha)
+
+
+def static_stimulation_for_angle(phi, p: KneeParams, fitness=1.0):
+    r"""Return the normalised activation that holds the shank still at ``phi`` (rad).
+
+    Static balance of the shank equation: :math:`\psi_l a \mu = m g l_c\cos\phi - \tau_p(\phi, 0)`.
+    Values outside [0, 1] mean the angle can't be held (it is flexed past rest, or beyond the
+    muscle's strength).
+    """
+    return (p.mgl * np.cos(phi) - passive_torque(phi, 0.0, p)) / (torque_length(phi, p) * fitness)

@@ -1,0 +1,187 @@
+r"""The shank with activation and fatigue: state-space model of eq. 4.6 extended by eq. 3.6.
+
+State :math:`x = [\theta, \dot\theta, a, \mu]` (rad, rad/s, -, -), input ``u`` = normalised
+stimulation in [0, 1] (eq. 2.7 / 4.5), optional external torque :math:`\tau_{ext}` in N m
+(a disturbance or, later, a motor) acting in the theta (extension) direction:
+
+.. math::
+
+    \dot x = f(x, u) = \begin{bmatrix}
+        x_2 \\
+        -\beta\sin(x_1 + \theta_{eq}) + \alpha\left(\tau_p(\phi,\dot\phi)
+            + \psi_l(\phi)\psi_v(\dot\phi)\,x_3 x_4 + \tau_{ext}\right) \\
+        (u - x_3)/T_a \\
+        (\mu_{min} - x_4)x_3/T_f + (1 - x_4)(1 - x_3)/T_r
+    \end{bmatrix},\qquad \phi = \pi/2 - x_1 - \theta_{eq},\ \dot\phi = -x_2
+
+Eq. 4.6 is the case :math:`\mu \equiv 1`; eq. 6.7's fatigue row is eq. 3.6 with :math:`a` for ``x``.
+Without fatigue parameters the fitness stays constant.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .fatigue import FatigueParams, fatigue_rate
+from .knee import (NUMPY, SCALAR, KneeParams, anatomical_angle, passive_stiffness, passive_torque,
+                   torque_length, torque_length_slope, torque_velocity, torque_velocity_slope)
+
+STATE_NAMES = ("theta", "theta_dot", "activation", "fitness")
+
+
+@dataclass(frozen=True)
+class LegParams:
+    """Everything the state equation needs.
+
+    Attributes
+    ----------
+    knee : KneeParams
+    Ta : float
+        Activation time constant in s (eq. 2.6).
+    fatigue : FatigueParams or None
+        ``None``: no fatigue, the fitness state stays where it starts.
+    """
+
+    knee: KneeParams
+    Ta: float
+    fatigue: FatigueParams | None = None
+
+
+def _rhs(x0, x1, x2, x3, u, p: LegParams, tau_ext, ops):
+    k = p.knee
+    phi = anatomical_angle(x0, k.theta_eq)
+    phi_dot = -x1
+    tau = (passive_torque(phi, phi_dot, k, ops)
+           + torque_length(phi, k) * torque_velocity(phi_dot, k, ops) * x2 * x3 + tau_ext)
+    acc = -k.beta * ops.sin(x0 + k.theta_eq) + k.alpha * tau
+    da = (u - x2) / p.Ta
+    dmu = 0.0 * x3 if p.fatigue is None else fatigue_rate(x2, x3, p.fatigue)
+    return x1, acc, da, dmu
+
+
+def rhs(t, x, u, p: LegParams, tau_ext=0.0):
+    r"""Return :math:`\dot x = f(x, u)` (see module docstring).
+
+    Parameters
+    ----------
+    t : float
+        Time in s (the model is time-invariant; kept for the common signature).
+    x : array_like, shape (4,) or (4, n)
+        State ``[theta rad, theta_dot rad/s, activation, fitness]``.
+    u : float or ndarray
+        Normalised stimulation in [0, 1].
+    p : LegParams
+    tau_ext : float or ndarray
+        External torque in N m, extension positive.
+
+    Returns
+    -------
+    ndarray, shape like ``x``
+    """
+    x = np.asarray(x, dtype=float)
+    return np.array(_rhs(x[0], x[1], x[2], x[3], u, p, tau_ext, NUMPY))
+
+
+def jacobians(t, x, u, p: LegParams):
+    r"""Return the analytic Jacobians :math:`\partial f/\partial x` (4x4) and :math:`\partial f/\partial u` (4x1).
+
+    For the NMPC of chapter 4 and the DCA of chapter 6; tested against finite differences.
+    On the clipped branches of eq. 2.5 the derivative of :math:`\psi_v` is taken as 0.
+
+    Parameters
+    ----------
+    t : float
+        Time in s (unused).
+    x : array_like, shape (4,)
+        State.
+    u : float
+        Normalised stimulation.
+    p : LegParams
+
+    Returns
+    -------
+    A : ndarray, shape (4, 4)
+    B : ndarray, shape (4, 1)
+    """
+    x = np.asarray(x, dtype=float)
+    theta, theta_dot, a, mu = x
+    k = p.knee
+    phi = anatomical_angle(theta, k.theta_eq)
+    phi_dot = -theta_dot
+    psi_l = torque_length(phi, k)
+    psi_v = torque_velocity(phi_dot, k)
+    A = np.zeros((4, 4))
+    A[0, 1] = 1.0
+    # d(phi)/d(theta) = -1 and d(phi_dot)/d(theta_dot) = -1 give the minus signs below.
+    A[1, 0] = (-k.beta * np.cos(theta + k.theta_eq)
+               - k.alpha * (passive_stiffness(phi, k) + torque_length_slope(phi, k) * psi_v * a * mu))
+    A[1, 1] = -k.alpha * (k.d2 + psi_l * torque_velocity_slope(phi_dot, k) * a * mu)
+    A[1, 2] = k.alpha * psi_l * psi_v * mu
+    A[1, 3] = k.alpha * psi_l * psi_v * a
+    A[2, 2] = -1.0 / p.Ta
+    if p.fatigue is not None:
+        f = p.fatigue
+        A[3, 2] = (f.mu_min - mu) / f.T_f - (1.0 - mu) / f.T_r
+        A[3, 3] = -a / f.T_f - (1.0 - a) / f.T_r
+    B = np.zeros((4, 1))
+    B[2, 0] = 1.0 / p.Ta
+    return A, B
+
+
+def rk4_step(x: tuple, u: float, h: float, p: LegParams, tau_ext: float = 0.0) -> tuple:
+    """Advance the state by one classical Runge-Kutta step of ``h`` s (floats, fast path)."""
+    x0, x1, x2, x3 = x
+    k1 = _rhs(x0, x1, x2, x3, u, p, tau_ext, SCALAR)
+    h2 = 0.5 * h
+    k2 = _rhs(x0 + h2 * k1[0], x1 + h2 * k1[1], x2 + h2 * k1[2], x3 + h2 * k1[3], u, p, tau_ext, SCALAR)
+    k3 = _rhs(x0 + h2 * k2[0], x1 + h2 * k2[1], x2 + h2 * k2[2], x3 + h2 * k2[3], u, p, tau_ext, SCALAR)
+    k4 = _rhs(x0 + h * k3[0], x1 + h * k3[1], x2 + h * k3[2], x3 + h * k3[3], u, p, tau_ext, SCALAR)
+    h6 = h / 6.0
+    return (x0 + h6 * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0]),
+            x1 + h6 * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1]),
+            x2 + h6 * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2]),
+            x3 + h6 * (k1[3] + 2.0 * (k2[3] + k3[3]) + k4[3]))
+
+
+def simulate(p: LegParams, t_s: np.ndarray, u: np.ndarray, x0, max_step_s: float = 1e-3,
+             tau_ext: np.ndarray | None = None) -> np.ndarray:
+    """Integrate the leg with inputs held between samples and return the state at each sample.
+
+    Parameters
+    ----------
+    p : LegParams
+    t_s : ndarray, shape (n,)
+        Increasing sample times in s.
+    u : ndarray, shape (n,)
+        Normalised stimulation held from ``t_s[k]`` to ``t_s[k+1]``.
+    x0 : array_like, shape (4,)
+        State at ``t_s[0]``.
+    max_step_s : float
+        Largest RK4 substep in s; each interval is split into equal substeps no longer than this.
+    tau_ext : ndarray, shape (n,), optional
+        External torque in N m held like ``u``.
+
+    Returns
+    -------
+    ndarray, shape (n, 4)
+    """
+    t_s = np.asarray(t_s, dtype=float)
+    u = np.asarray(u, dtype=float)
+    n = t_s.size
+    out = np.empty((n, 4))
+    x = tuple(float(v) for v in x0)
+    out[0] = x
+    ext = np.zeros(n) if tau_ext is None else np.asarray(tau_ext, dtype=float)
+    dts = np.diff(t_s)
+    for k in range(n - 1):
+        dt = float(dts[k])
+        m = max(1, math.ceil(dt / max_step_s - 1e-9))
+        h = dt / m
+        uk, ek = float(u[k]), float(ext[k])
+        for _ in range(m):
+            x = rk4_step(x, uk, h, p, ek)
+        out[k + 1] = x
+    return out

@@ -1,0 +1,32 @@
+# Virtual participant P2: the source's Participant 2 (able-bodied, male).
+# Knee, activation and recruitment: Table 2.1. Fatigue: Table 3.1, subject 2, right leg.
+id: P2
+description: Able-bodied participant 2 of the source (virtual).
+source: Table 2.1 participant 2; Table 3.1 subject 2 right leg
+knee:
+  alpha: 1.17
+  beta: 42.4
+  theta_eq: 0.309
+  phi0: 9.10e-4
+  d1: 9.03
+  d2: 5.52
+  d3: 1.0e-12
+  d4: 16.0
+  d5: 3.68
+  d6: -1.72
+  c0: 58.1
+  c1: 68.3
+  c2: -47.9
+  c3: 0.990
+activation:
+  Ta: 0.24
+stimulation:
+  threshold_mA: 26.0
+  saturation_mA: 79.0
+  frequency_Hz: 35
+  pulse_width_us: 400
+  max_mA: 80
+fatigue:
+  T_f: 19.7
+  T_r: 126.0
+  mu_min: 0.138
