@@ -129,7 +129,7 @@ class Key:
     name : str
     kind : str
         ``"number"``, ``"int"``, ``"str"``, ``"bool"``, ``"numbers"`` (a list of numbers),
-        ``"number_or_name"`` (a number, or one of ``choices``), ``"mapping"``.
+        ``"number_or_name"`` (a number, or one of ``choices``), ``"mapping"``, ``"list"``.
     required : bool
     default : Any
         Used when the key is absent and not required.
@@ -208,6 +208,10 @@ def check_value(doc: Document, where: Path_, value: Any, key: Key) -> Any:
                                 f"{', '.join(key.choices)}")
             return value
         return _check_number(doc, where, value, key)
+    if key.kind == "list":
+        if not isinstance(value, list) or len(value) < key.min_items:
+            doc.fail(where, f"{format_path(where)} must be a list of at least {key.min_items} item(s)")
+        return value
     if key.kind == "mapping":
         if not isinstance(value, dict):
             doc.fail(where, f"{format_path(where)} must be a mapping of names to values")

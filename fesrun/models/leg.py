@@ -185,3 +185,20 @@ def simulate(p: LegParams, t_s: np.ndarray, u: np.ndarray, x0, max_step_s: float
             x = rk4_step(x, uk, h, p, ek)
         out[k + 1] = x
     return out
+
+
+def rk4_step_muscle(a: float, mu: float, u: float, h: float, p: LegParams) -> tuple[float, float]:
+    """Advance activation and fitness (rows 3-4) by one RK4 step of ``h`` s: the shank held still."""
+    f, Ta = p.fatigue, p.Ta
+    if f is None:
+        def rate(a_, mu_):
+            return (u - a_) / Ta, 0.0
+    else:
+        def rate(a_, mu_):
+            return (u - a_) / Ta, fatigue_rate(a_, mu_, f)
+    k1 = rate(a, mu)
+    k2 = rate(a + 0.5 * h * k1[0], mu + 0.5 * h * k1[1])
+    k3 = rate(a + 0.5 * h * k2[0], mu + 0.5 * h * k2[1])
+    k4 = rate(a + h * k3[0], mu + h * k3[1])
+    return (a + h / 6.0 * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0]),
+            mu + h / 6.0 * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1]))

@@ -1,0 +1,80 @@
+"""Settings of the simulated rig, from a YAML file (``--rig FILE``) or the defaults."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from ..errors import RigConfigError
+from ..yamlio import Key, check_mapping, load_document
+
+
+@dataclass(frozen=True)
+class SimRigConfig:
+    """Realism and limits of the simulated rig.
+
+    Attributes
+    ----------
+    counts_per_rev : int
+        Encoder counts per revolution (1024-line quadrature encoder: 4096).
+    lever_m : float
+        Knee axis to load cell, in m.
+    load_cell_noise_N : float
+        Standard deviation of the load cell's noise in N.
+    current_resolution_mA : float
+        Smallest current step of the stimulator in mA.
+    ceiling_mA : float
+        The rig's absolute current ceiling in mA, whatever a participant's limit.
+    slew_mA_per_s : float
+        Fastest allowed rise of the current in mA/s.
+    substep_s : float
+        Largest RK4 integration step of the plant in s.
+    fixture_speed_deg_s : float
+        Peak speed of the arm moving to a locked angle, in deg/s.
+    quadriceps_channel : int
+        Stimulator channel wired to the quadriceps electrodes.
+    channels : int
+        Number of stimulator channels.
+    """
+
+    counts_per_rev: int = 4096
+    lever_m: float = 0.30
+    load_cell_noise_N: float = 0.5
+    current_resolution_mA: float = 1.0
+    ceiling_mA: float = 100.0
+    slew_mA_per_s: float = 2000.0
+    substep_s: float = 1e-3
+    fixture_speed_deg_s: float = 90.0
+    quadriceps_channel: int = 1
+    channels: int = 8
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+RIG_KEYS = [
+    Key("kind", "str", default="sim", choices=("sim",), help="only the simulator exists so far"),
+    Key("counts_per_rev", "int", default=4096, lo=4, help="encoder counts per revolution"),
+    Key("lever_m", "number", default=0.30, lo=0.01, hi=2.0, help="knee axis to load cell, m"),
+    Key("load_cell_noise_N", "number", default=0.5, lo=0.0, hi=100.0, help="load-cell noise sigma, N"),
+    Key("current_resolution_mA", "number", default=1.0, lo=0.0, hi=10.0, help="stimulator current step, mA"),
+    Key("ceiling_mA", "number", default=100.0, lo=0.0, lo_open=True, hi=130.0, help="absolute current ceiling, mA"),
+    Key("slew_mA_per_s", "number", default=2000.0, lo=1.0, hi=1e6, help="fastest current rise, mA/s"),
+    Key("substep_s", "number", default=1e-3, lo=1e-6, hi=1e-3, help="plant RK4 step, s (at most 1 ms)"),
+    Key("fixture_speed_deg_s", "number", default=90.0, lo=1.0, hi=1000.0, help="arm speed when moving, deg/s"),
+    Key("quadriceps_channel", "int", default=1, lo=1, hi=8, help="channel of the quadriceps electrodes"),
+    Key("channels", "int", default=8, lo=1, hi=8, help="stimulator channels"),
+]
+
+
+def load_rig_config(path: str | Path | None) -> SimRigConfig:
+    """Return the rig settings in ``path``, or the defaults when ``path`` is ``None``."""
+    if path is None:
+        return SimRigConfig()
+    doc = load_document(path, RigConfigError)
+    values = check_mapping(doc, (), doc.data, RIG_KEYS)
+    values.pop("kind")
+    if values["quadriceps_channel"] > values["channels"]:
+        doc.fail(("quadriceps_channel",), f"quadriceps_channel = {values['quadriceps_channel']} "
+                                          f"is above channels = {values['channels']}")
+    return SimRigConfig(**values)

@@ -1,0 +1,259 @@
+"""The simulated rig: a virtual participant on a virtual leg-extension machine.
+
+The plant integrates the participant's *true* parameters (a plant file) with classical RK4 at
+``substep_s`` (1 ms by default), independently of the protocol's sample rate; the runner only sees
+what a real rig would give it: encoder counts (1024-line quadrature, 4096 counts/rev), a noisy
+load-cell force, and the current the stimulator actually applied (at its resolution).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from ..models import LegParams, normalized_stimulation, shank_angle
+from ..models.knee import anatomical_angle, load_cell_torque
+from ..models.leg import rk4_step, rk4_step_muscle
+from ..subjects import Subject
+from .config import SimRigConfig
+from .interfaces import Calibration, Reading, Rig
+from .safety import SafeStimulator, StimulationLimits
+
+
+class SimPlant:
+    """The virtual participant's leg and the machine's arm, integrated in time.
+
+    Parameters
+    ----------
+    subject : Subject
+        The plant's true parameters (a complete subject file).
+    substep_s : float
+        Largest RK4 step in s.
+    fixture_speed_rad_s : float
+        Peak speed of the arm when it moves to a new locked angle.
+    """
+
+    def __init__(self, subject: Subject, substep_s: float = 1e-3, fixture_speed_rad_s: float = math.radians(90)):
+        self.subject = subject
+        self.params: LegParams = subject.leg_params()
+        self.knee = self.params.knee
+        self.threshold_mA = subject.stimulation.threshold_mA
+        self.saturation_mA = subject.stimulation.saturation_mA
+        self.substep_s = substep_s
+        self.fixture_speed = fixture_speed_rad_s
+        self.t = 0.0
+        self.current_mA = 0.0
+        self.u = 0.0
+        self.locked = False
+        self._move = None            # (t0, phi0, phi1, duration) of the arm's current move
+        self.x = (shank_angle(self.rest_angle(), self.knee.theta_eq), 0.0, 0.0, 1.0)
+
+    # -- what the sensors see ----------------------------------------------------------------
+    def knee_rad(self) -> float:
+        """Return the true anatomical knee angle in rad."""
+        return anatomical_angle(self.x[0], self.knee.theta_eq)
+
+    def cell_torque_Nm(self) -> float:
+        """Return the torque the shank exerts on the locked arm (0 when the arm is free)."""
+        if not self.locked:
+            return 0.0
+        phi, phi_dot, phi_ddot = self._arm_motion(self.t)
+        return load_cell_torque(phi, phi_dot, self.x[2], self.x[3], self.knee, phi_ddot)
+
+    def rest_angle(self) -> float:
+        """Return the anatomical angle in rad where the relaxed, free shank comes to rest."""
+        from scipy.optimize import brentq
+
+        from ..models.knee import gravity_torque, passive_torque
+        f = lambda phi: gravity_torque(phi, self.knee) + passive_torque(phi, 0.0, self.knee)  # noqa: E731
+        grid = np.linspace(-0.3, 2.6, 600)
+        vals = f(grid)
+        # f is the extension torque: stable rest where it rises through zero with flexion
+        crossing = np.nonzero(np.diff(np.sign(vals)) > 0)[0]
+        if crossing.size == 0:
+            return float(grid[np.argmin(np.abs(vals))])
+        i = crossing[0]
+        return float(brentq(f, grid[i], grid[i + 1]))
+
+    # -- inputs --------------------------------------------------------------------------------
+    def set_current(self, current_mA: float) -> None:
+        """Apply a quadriceps current in mA from now on (eq. 2.7 maps it to ``u``)."""
+        self.current_mA = current_mA
+        self.u = normalized_stimulation(current_mA, self.threshold_mA, self.saturation_mA)
+
+    def lock(self, knee_rad: float) -> None:
+        """Catch the shank and move it to ``knee_rad`` on a smooth (cosine) path, then hold."""
+        phi_now = self.knee_rad()
+        distance = abs(knee_rad - phi_now)
+        duration = max(0.05, 0.5 * math.pi * distance / self.fixture_speed)
+        self._move = (self.t, phi_now, knee_rad, duration)
+        self.locked = True
+        self._apply_arm(self.t)
+
+    def release(self) -> None:
+        """Let go of the shank: from now on it moves under its own torques."""
+        self.locked = False
+        self._move = None
+
+    def _arm_motion(self, t: float) -> tuple[float, float, float]:
+        t0, p0, p1, T = self._move
+        s = min(max((t - t0) / T, 0.0), 1.0)
+        w = math.pi / T
+        if s >= 1.0:
+            return p1, 0.0, 0.0
+        phi = p0 + 0.5 * (p1 - p0) * (1.0 - math.cos(math.pi * s))
+        phi_dot = 0.5 * (p1 - p0) * w * math.sin(math.pi * s)
+        phi_ddot = 0.5 * (p1 - p0) * w * w * math.cos(math.pi * s)
+        return phi, phi_dot, phi_ddot
+
+    def _apply_arm(self, t: float) -> None:
+        phi, phi_dot, _ = self._arm_motion(t)
+        self.x = (shank_angle(phi, self.knee.theta_eq), -phi_dot, self.x[2], self.x[3])
+
+    # -- time ----------------------------------------------------------------------------------
+    def advance_to(self, t_s: float) -> None:
+        """Integrate from the present to ``t_s`` with the current input held."""
+        span = t_s - self.t
+        if span <= 0:
+            return
+        m = max(1, math.ceil(span / self.substep_s - 1e-9))
+        h = span / m
+        p, u = self.params, self.u
+        if self.locked:
+            a, mu = self.x[2], self.x[3]
+            for _ in range(m):
+                a, mu = rk4_step_muscle(a, mu, u, h, p)
+            self.t = t_s
+            self.x = (self.x[0], self.x[1], a, mu)
+            self._apply_arm(t_s)
+        else:
+            x = self.x
+            for _ in range(m):
+                x = rk4_step(x, u, h, p)
+            self.x = x
+            self.t = t_s
+
+
+class SimStimulator:
+    """The simulated stimulator: one quadriceps channel drives the plant, at a given resolution."""
+
+    def __init__(self, plant: SimPlant, channel: int, resolution_mA: float, channels: int = 8):
+        self.plant = plant
+        self.channel = channel
+        self.channels = channels
+        self.resolution_mA = resolution_mA
+        self.running = False
+        self.stop_calls = 0
+
+    def start(self, frequency_Hz: float, pulse_width_us: float) -> None:
+        self.running = True
+        self.plant.set_current(0.0)
+
+    def set_pulses(self, channel: int, current_mA: float, pulse_width_us: float) -> float:
+        if not 1 <= channel <= self.channels:
+            raise ValueError(f"channel {channel} does not exist (1..{self.channels})")
+        if not self.running:
+            raise RuntimeError("stimulator not started")
+        applied = round(current_mA / self.resolution_mA) * self.resolution_mA if self.resolution_mA > 0 else current_mA
+        if channel == self.channel:
+            self.plant.set_current(applied)
+        return applied
+
+    def stop(self) -> None:
+        self.stop_calls += 1
+        self.running = False
+        self.plant.set_current(0.0)
+
+
+class SimSensors:
+    """Encoder (quantised to whole counts) and load cell (Gaussian noise of ``noise_N``)."""
+
+    _BLOCK = 8192
+
+    def __init__(self, plant: SimPlant, calibration: Calibration, noise_N: float, rng: np.random.Generator):
+        self.plant = plant
+        self.calibration = calibration
+        self.noise_N = noise_N
+        self._rng = rng
+        self._noise = np.empty(0)
+        self._i = 0
+        self._counts_per_rad = calibration.counts_per_rev / (2.0 * math.pi)
+
+    def read(self) -> Reading:
+        if self._i >= self._noise.size:
+            self._noise = self._rng.standard_normal(self._BLOCK) * self.noise_N
+            self._i = 0
+        noise = float(self._noise[self._i])
+        self._i += 1
+        counts = self.calibration.zero_counts + round(self.plant.knee_rad() * self._counts_per_rad)
+        force = self.plant.cell_torque_Nm() / self.calibration.lever_m + noise
+        return Reading(self.plant.t, counts, force)
+
+
+class SimFixture:
+    """The machine's arm, locked at an angle or free."""
+
+    def __init__(self, plant: SimPlant):
+        self.plant = plant
+
+    def lock(self, knee_rad: float) -> None:
+        self.plant.lock(knee_rad)
+
+    def release(self) -> None:
+        self.plant.release()
+
+
+class SimClock:
+    """Simulated time; with ``realtime`` it also keeps pace with the wall clock."""
+
+    def __init__(self, plant: SimPlant, realtime: bool = False):
+        self.plant = plant
+        self.realtime = realtime
+        self._wall0 = time.monotonic()
+        self._t0 = plant.t
+
+    def now(self) -> float:
+        return self.plant.t
+
+    def wait_until(self, t_s: float) -> float:
+        self.plant.advance_to(t_s)
+        if not self.realtime:
+            return 0.0
+        target = self._wall0 + (t_s - self._t0)
+        delay = target - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+            return 0.0
+        return -delay
+
+
+def make_sim_rig(plant_subject: Subject, config: SimRigConfig, limits: StimulationLimits,
+                 seed: int, realtime: bool = False) -> Rig:
+    """Build a simulated rig around a virtual participant.
+
+    Parameters
+    ----------
+    plant_subject : Subject
+        True parameters of the virtual participant.
+    config : SimRigConfig
+        Sensor realism and integration settings.
+    limits : StimulationLimits
+        The run's stimulation clamp.
+    seed : int
+        Seed of the sensor noise; the same seed gives the same run.
+    realtime : bool
+        Pace simulated time at wall-clock speed.
+    """
+    plant = SimPlant(plant_subject, config.substep_s, math.radians(config.fixture_speed_deg_s))
+    calibration = Calibration(counts_per_rev=config.counts_per_rev, zero_counts=0, lever_m=config.lever_m)
+    clock = SimClock(plant, realtime)
+    device = SimStimulator(plant, config.quadriceps_channel, config.current_resolution_mA, config.channels)
+    rig = Rig(stimulator=SafeStimulator(device, limits, clock),
+              sensors=SimSensors(plant, calibration, config.load_cell_noise_N, np.random.default_rng(seed)),
+              fixture=SimFixture(plant), clock=clock, calibration=calibration,
+              description={"kind": "sim", "plant": plant_subject.id, "seed": seed, "realtime": realtime,
+                           **config.as_dict()})
+    rig.plant = plant   # for tests and benchmarks only; the runner never looks
+    return rig
