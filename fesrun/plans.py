@@ -232,8 +232,18 @@ class StepSummary:
     peak: str
 
 
-def summarize(protocol: Protocol) -> tuple[list[StepSummary], float, str]:
-    """Return the dry-run summary: per-step lines, total duration in s, and the peak current."""
+@dataclass(frozen=True)
+class ProtocolSummary:
+    """A protocol's dry run: per-step lines, total duration (s), the highest fixed current (mA)."""
+
+    steps: list
+    duration_s: float
+    peak_mA: float
+    peak_text: str
+
+
+def summarize(protocol: Protocol) -> ProtocolSummary:
+    """Return the dry-run summary of ``protocol`` (nothing runs)."""
     from .protocols import STEP_KINDS
     ctx = PlanContext(protocol.sample_rate_Hz)
     lines, total, peaks, symbolic = [], 0.0, [0.0], set()
@@ -259,4 +269,4 @@ def summarize(protocol: Protocol) -> tuple[list[StepSummary], float, str]:
     if symbolic:
         peak_text += f"; identified levels ({', '.join(sorted(symbolic))}) capped at " \
                      f"{protocol.stimulation['max_mA']:g} mA"
-    return lines, total, peak_text
+    return ProtocolSummary(lines, total, overall, peak_text)

@@ -188,17 +188,26 @@ def simulate(p: LegParams, t_s: np.ndarray, u: np.ndarray, x0, max_step_s: float
 
 
 def rk4_step_muscle(a: float, mu: float, u: float, h: float, p: LegParams) -> tuple[float, float]:
-    """Advance activation and fitness (rows 3-4) by one RK4 step of ``h`` s: the shank held still."""
-    f, Ta = p.fatigue, p.Ta
+    """Advance activation and fitness (rows 3-4) by one RK4 step of ``h`` s: the shank held still.
+
+    Written out for speed (the simulator calls it a thousand times per simulated second of every
+    isometric test); rows 3 and 4 of :func:`rhs`, eq. 2.6 and eq. 3.6.
+    """
+    Ta = p.Ta
+    h2 = 0.5 * h
+    a2 = a + h2 * (u - a) / Ta
+    a3 = a + h2 * (u - a2) / Ta
+    a4 = a + h * (u - a3) / Ta
+    a_next = a + h / 6.0 * ((u - a) + 2.0 * ((u - a2) + (u - a3)) + (u - a4)) / Ta
+    f = p.fatigue
     if f is None:
-        def rate(a_, mu_):
-            return (u - a_) / Ta, 0.0
-    else:
-        def rate(a_, mu_):
-            return (u - a_) / Ta, fatigue_rate(a_, mu_, f)
-    k1 = rate(a, mu)
-    k2 = rate(a + 0.5 * h * k1[0], mu + 0.5 * h * k1[1])
-    k3 = rate(a + 0.5 * h * k2[0], mu + 0.5 * h * k2[1])
-    k4 = rate(a + h * k3[0], mu + h * k3[1])
-    return (a + h / 6.0 * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0]),
-            mu + h / 6.0 * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1]))
+        return a_next, mu
+    Tf, Tr, mn = f.T_f, f.T_r, f.mu_min
+    k1 = (mn - mu) * a / Tf + (1.0 - mu) * (1.0 - a) / Tr
+    m = mu + h2 * k1
+    k2 = (mn - m) * a2 / Tf + (1.0 - m) * (1.0 - a2) / Tr
+    m = mu + h2 * k2
+    k3 = (mn - m) * a3 / Tf + (1.0 - m) * (1.0 - a3) / Tr
+    m = mu + h * k3
+    k4 = (mn - m) * a4 / Tf + (1.0 - m) * (1.0 - a4) / Tr
+    return a_next, mu + h / 6.0 * (k1 + 2.0 * (k2 + k3) + k4)

@@ -1,0 +1,132 @@
+"""Test 3: torque-length curve and activation time constant from isometric contractions (section 2.2.4)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import minimize_scalar
+
+from ..errors import FitError
+from ..models import activation_response, normalized_stimulation
+from .result import FitResult, rms
+
+
+@dataclass
+class Contraction:
+    """Samples of one contraction: the baseline, the train and the rest after it."""
+
+    index: np.ndarray          # sample indices from the baseline's start to the rest's end
+    train: np.ndarray          # boolean mask over ``index``: stimulated samples
+    knee_rad: float            # mean angle during the train
+    baseline_Nm: float         # relaxed torque before the train
+
+
+def contractions(knee_rad, torque_Nm, segment, phase, phase_names) -> list[Contraction]:
+    """Split an isometric step into its contractions."""
+    names = list(phase_names)
+    base_p, train_p, rest_p = (names.index(n) for n in ("baseline", "train", "rest"))
+    out = []
+    for i in np.unique(segment[phase == train_p]):
+        idx = np.flatnonzero((segment == i) & np.isin(phase, (base_p, train_p, rest_p)))
+        base = idx[phase[idx] == base_p]
+        train = phase[idx] == train_p
+        if base.size == 0:
+            raise FitError(f"contraction {i} has no baseline samples")
+        out.append(Contraction(index=idx, train=train, knee_rad=float(np.mean(knee_rad[idx[train]])),
+                               baseline_Nm=float(np.mean(torque_Nm[base]))))
+    return out
+
+
+def fit_activation(t_s, applied_mA, torque_Nm, parts: list[Contraction], threshold_mA: float,
+                   saturation_mA: float, mu=None) -> FitResult:
+    r"""Fit the activation time constant :math:`T_a` of eq. 2.6 to isometric contractions.
+
+    Each contraction's torque above its baseline is modelled as :math:`K_i\,a(t)\,\mu(t)/\mu_i`,
+    with :math:`a` the exact response of eq. 2.6 to the *applied* current (so a slew-limited or
+    quantised step is no problem; ERRATA: the step response is :math:`1 - e^{-t/T_a}`), and
+    :math:`\mu/\mu_i` the fatigue within the contraction when ``mu`` is known. The amplitudes
+    :math:`K_i` are linear and solved exactly for each trial :math:`T_a` (variable projection).
+
+    Parameters
+    ----------
+    t_s, applied_mA, torque_Nm : ndarray (n,)
+        The step's samples: time s, applied current mA, load-cell torque N m.
+    parts : list of Contraction
+    threshold_mA, saturation_mA : float
+        Recruitment (Test 1).
+    mu : ndarray (n,), optional
+        Fitness at each sample (from the fatigue model); 1 when not given.
+
+    Returns
+    -------
+    FitResult
+        ``Ta`` in s; RMS of the normalised torque (as Table 2.1's "activation fit RMS");
+        ``extra["amplitudes_Nm"]``: :math:`K_i`, and ``extra["fitness_at_train"]``: :math:`\mu_i`.
+    """
+    u = normalized_stimulation(np.asarray(applied_mA, float), threshold_mA, saturation_mA)
+    t_s, torque = np.asarray(t_s, float), np.asarray(torque_Nm, float)
+    pieces = []
+    for c in parts:
+        idx = c.index
+        dt = np.diff(t_s[idx], append=t_s[idx[-1]] + (t_s[idx[-1]] - t_s[idx[-2]]))
+        rel = np.ones(idx.size) if mu is None else mu[idx] / mu[idx[c.train][0]]
+        pieces.append((u[idx], dt, torque[idx] - c.baseline_Nm, rel))
+
+    def project(Ta):
+        residuals, amplitudes, normalised = [], [], []
+        for ui, dt, y, rel in pieces:
+            a, _ = activation_response(ui, dt, Ta)
+            g = a * rel
+            K = float(g @ y / (g @ g))
+            amplitudes.append(K)
+            residuals.append(y - K * g)
+            normalised.append(y / K - g)
+        return np.concatenate(residuals), amplitudes, np.concatenate(normalised)
+
+    def cost(log_Ta):
+        r, _, _ = project(np.exp(log_Ta))
+        return float(r @ r)
+
+    sol = minimize_scalar(cost, bounds=(np.log(0.003), np.log(3.0)), method="bounded",
+                          options={"xatol": 1e-5})
+    Ta = float(np.exp(sol.x))
+    _, amplitudes, normalised = project(Ta)
+    fitness = [1.0 if mu is None else float(mu[c.index[c.train][0]]) for c in parts]
+    result = FitResult(group="activation", params={"Ta": Ta}, rms=rms(normalised), rms_unit="",
+                       method="eq. 2.6 response to the applied current, variable projection",
+                       success=bool(sol.success), message=str(getattr(sol, "message", "")),
+                       extra={"amplitudes_Nm": amplitudes, "fitness_at_train": fitness,
+                              "knee_rad": [c.knee_rad for c in parts]})
+    if Ta < 0.004 or Ta > 2.9:
+        result.warnings.append(f"Ta = {Ta:.3g} s is at the edge of the search range")
+    return result
+
+
+def fit_torque_length(knee_rad, peak_torque_Nm) -> FitResult:
+    r"""Fit the torque-length parabola of eq. 2.4 to the peak isometric torques at saturation.
+
+    .. math:: \psi_l(\phi) = c_2\phi^2 + c_1\phi + c_0
+
+    Parameters
+    ----------
+    knee_rad : ndarray (n,)
+        Contraction angles, rad.
+    peak_torque_Nm : ndarray (n,)
+        Unfatigued full-activation torque at each angle, N m: ``K_i / mu_i`` from
+        :func:`fit_activation` (its activation already carries the normalised stimulation).
+
+    Returns
+    -------
+    FitResult
+        ``c0, c1, c2``; RMS in N m.
+    """
+    phi, y = np.asarray(knee_rad, float), np.asarray(peak_torque_Nm, float)
+    if phi.size < 3:
+        raise FitError("the torque-length parabola needs at least 3 contraction angles")
+    X = np.column_stack([np.ones_like(phi), phi, phi * phi])
+    coef, *_ = np.linalg.lstsq(X, y, rcond=None)
+    c0, c1, c2 = (float(v) for v in coef)
+    return FitResult(group="torque_length", params={"c0": c0, "c1": c1, "c2": c2}, rms=rms(X @ coef - y),
+                     rms_unit="N m", method="linear least squares, eq. 2.4",
+                     extra={"knee_rad": phi.tolist(), "torque_Nm": y.tolist()})

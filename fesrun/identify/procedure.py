@@ -1,0 +1,347 @@
+"""Which fit runs on which step, in which order, and how the fatigue model corrects the others.
+
+Pass 1 runs as the protocol goes (each step's fit right after it), because later steps use what
+earlier ones found: Test 3 stimulates at Test 1's saturation, Test 5 aims its amplitude with the
+model of Tests 1-4. Pass 1 assumes an unfatigued muscle.
+
+Pass 2 runs once the fatigue model is known: the fitness over the whole session is integrated
+from its start (a rested muscle), and Test 1, Test 3 and the fatigue fit are repeated with it
+until they agree, then Test 5. Without it, the ramp's own fatigue bends the recruitment curve and
+Test 3's contractions read low (with Table 2.1's participant 1 the muscle is at about 70 % by the
+end of the ramp).
+
+Everything here is arrays in, :class:`FitResult` out: no rig, no files.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import FitError
+from ..models import FatigueParams, KneeParams, LegParams, activation_response, fitness_response
+from ..models import normalized_stimulation
+from ..models.knee import gravity_torque, passive_torque, torque_length
+from ..plans import PlanContext
+from ..subjects import Stimulation, Subject
+from .fatigue import fit_fatigue_ode, fit_fatigue_split
+from .isometric import contractions, fit_activation, fit_torque_length
+from .passive import fit_passive, hold_points
+from .pendulum import fit_pendulum, swings
+from .recruitment import fit_recruitment, train_torques
+from .response import knee_from_groups
+from .result import FitResult
+from .sinusoid import fit_torque_velocity
+
+
+@dataclass
+class StepSamples:
+    """A recorded step in the units the fits use.
+
+    Attributes
+    ----------
+    group, kind : str
+    params : dict
+        The step's protocol settings.
+    phase_names : tuple of str
+    t_s, applied_mA, knee_rad, torque_Nm : ndarray
+        Time s, applied current mA, anatomical angle rad, load-cell torque N m.
+    segment, phase : ndarray of int
+    """
+
+    group: str
+    kind: str
+    params: dict
+    phase_names: tuple
+    t_s: np.ndarray
+    applied_mA: np.ndarray
+    knee_rad: np.ndarray
+    torque_Nm: np.ndarray
+    segment: np.ndarray
+    phase: np.ndarray
+
+    @classmethod
+    def from_columns(cls, group: str, attrs: dict, columns: dict, calibration) -> "StepSamples":
+        """Build from raw recorded columns (a live record or a results file) and the rig calibration."""
+        return cls(group=group, kind=attrs["kind"], params=attrs["settings"], phase_names=tuple(attrs["phase_names"]),
+                   t_s=np.asarray(columns["t_s"], float), applied_mA=np.asarray(columns["applied_mA"], float),
+                   knee_rad=calibration.knee_rad(np.asarray(columns["encoder_counts"], float)),
+                   torque_Nm=calibration.torque_Nm(np.asarray(columns["force_N"], float)),
+                   segment=np.asarray(columns["segment"]), phase=np.asarray(columns["phase"]))
+
+    def mask(self, *names: str) -> np.ndarray:
+        """Return the samples in any of the phases ``names``."""
+        codes = [self.phase_names.index(n) for n in names]
+        return np.isin(self.phase, codes)
+
+
+# Value names held by an identification, and the parameter group each belongs to.
+GROUP_OF = {
+    "threshold_mA": "recruitment", "saturation_mA": "recruitment",
+    "mgl": "passive", "d1": "passive", "phi0": "passive", "d3": "passive", "d4": "passive", "d5": "passive",
+    "d6": "passive", "c0": "torque_length", "c1": "torque_length", "c2": "torque_length", "Ta": "activation",
+    "alpha": "pendulum", "d2": "pendulum", "c3": "torque_velocity",
+    "T_f": "fatigue", "T_r": "fatigue", "mu_min": "fatigue",
+}
+
+
+@dataclass
+class Identification:
+    """The state of one identification: recorded steps, fits, current values.
+
+    Parameters
+    ----------
+    base : Subject or None
+        The participant's existing file: values no step of this protocol identifies are kept.
+    refine_iterations : int
+        Maximum pass-2 iterations.
+    """
+
+    base: Subject | None = None
+    refine_iterations: int = 4
+    steps: list = field(default_factory=list)
+    fits: dict = field(default_factory=dict)        # group -> FitResult (the value in force)
+    alternatives: dict = field(default_factory=dict)  # group -> FitResult of a non-default method
+    values: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        b = self.base
+        if b is None:
+            return
+        if b.knee is not None:
+            k = b.knee
+            self.values.update(mgl=k.mgl, d1=k.d1, phi0=k.phi0, d3=k.d3, d4=k.d4, d5=k.d5, d6=k.d6, c0=k.c0,
+                               c1=k.c1, c2=k.c2, alpha=k.alpha, d2=k.d2, c3=k.c3)
+        if b.Ta is not None:
+            self.values["Ta"] = b.Ta
+        if b.stimulation.threshold_mA is not None and b.stimulation.saturation_mA is not None:
+            self.values.update(threshold_mA=b.stimulation.threshold_mA, saturation_mA=b.stimulation.saturation_mA)
+        if b.fatigue is not None:
+            self.values.update(T_f=b.fatigue.T_f, T_r=b.fatigue.T_r, mu_min=b.fatigue.mu_min)
+
+    # -- what later steps may use ------------------------------------------------------------
+    def has(self, *names: str) -> bool:
+        return all(n in self.values for n in names)
+
+    def known_for_protocol(self) -> set:
+        """What the protocol's dependency check may take as known before any step runs."""
+        known = set()
+        if self.has("threshold_mA", "saturation_mA"):
+            known.add("recruitment")
+        if self.has("mgl", "d1", "c0"):
+            known.add("model")
+        return known
+
+    def _passive(self) -> dict:
+        return {k: self.values[k] for k in ("mgl", "d1", "phi0", "d3", "d4", "d5", "d6")}
+
+    def _torque_length(self) -> dict:
+        return {k: self.values[k] for k in ("c0", "c1", "c2")}
+
+    def hold_stimulation(self, phi_rad: float) -> float:
+        """Return the normalised stimulation that holds the leg still at ``phi_rad``, by the model so far."""
+        k = knee_from_groups(self._passive(), 1.0, 0.0, self._torque_length())
+        return float(-(gravity_torque(phi_rad, k) + passive_torque(phi_rad, 0.0, k)) / torque_length(phi_rad, k))
+
+    def plan_context(self, sample_rate_Hz: float) -> PlanContext:
+        """Return what the next step's plan may use."""
+        v = self.values
+        model = self.has("mgl", "d1", "phi0", "d3", "d4", "d5", "d6", "c0", "c1", "c2")
+        return PlanContext(sample_rate_Hz=sample_rate_Hz, threshold_mA=v.get("threshold_mA"),
+                           saturation_mA=v.get("saturation_mA"),
+                           hold_stimulation=self.hold_stimulation if model else None)
+
+    # -- pass 1 --------------------------------------------------------------------------------
+    def add_step(self, step: StepSamples) -> list[FitResult]:
+        """Record a finished step and run its fit(s); return the new fits."""
+        self.steps.append(step)
+        fit = getattr(self, f"_fit_{step.kind}", None)
+        return fit(step) if fit is not None else []
+
+    def _require(self, step: StepSamples, *names: str) -> None:
+        missing = [n for n in names if n not in self.values]
+        if missing:
+            groups = sorted({GROUP_OF[n] for n in missing})
+            raise FitError(f"step {step.group} ({step.kind}) needs {', '.join(groups)} identified first "
+                           f"(by an earlier step or the subject file)")
+
+    def _accept(self, fit: FitResult, step: StepSamples | list) -> FitResult:
+        steps = step if isinstance(step, list) else [step]
+        fit.steps = tuple(s.group for s in steps)
+        self.fits[fit.group] = fit
+        self.values.update(fit.params)
+        return fit
+
+    def _fit_threshold_ramp(self, step: StepSamples, mu=None) -> list[FitResult]:
+        torques, _, noise, windows = train_torques(step.t_s, step.torque_Nm, step.segment, step.phase,
+                                                   step.phase_names, step.params["average_last_s"], mu)
+        currents = np.array([np.mean(step.applied_mA[w]) for w in windows])
+        fit = fit_recruitment(currents, torques, noise)
+        fit.extra["knee_deg"] = step.params["knee_deg"]
+        fit.method += "" if mu is None else ", fatigue removed"
+        return [self._accept(fit, step)]
+
+    def _fit_push_pull(self, step: StepSamples) -> list[FitResult]:
+        angles, torques = hold_points(step.knee_rad, step.torque_Nm, step.segment, step.phase, step.phase_names)
+        return [self._accept(fit_passive(angles, torques), step)]
+
+    def _fit_isometric(self, step: StepSamples, mu=None) -> list[FitResult]:
+        self._require(step, "threshold_mA", "saturation_mA")
+        parts = contractions(step.knee_rad, step.torque_Nm, step.segment, step.phase, step.phase_names)
+        act = fit_activation(step.t_s, step.applied_mA, step.torque_Nm, parts, self.values["threshold_mA"],
+                             self.values["saturation_mA"], mu)
+        if mu is not None:
+            act.method += ", fatigue removed"
+        peaks = np.array(act.extra["amplitudes_Nm"]) / np.array(act.extra["fitness_at_train"])
+        tl = fit_torque_length(act.extra["knee_rad"], peaks)
+        return [self._accept(act, step), self._accept(tl, step)]
+
+    def _fit_pendulum(self, step: StepSamples) -> list[FitResult]:
+        self._require(step, "mgl", "d1")
+        drops = swings(step.t_s, step.knee_rad, step.segment, step.phase, step.phase_names)
+        fit = fit_pendulum(drops, self._passive())
+        tail = np.concatenate([phi[t > t[-1] - 1.0] for t, phi in drops])
+        fit.extra["rest_knee_deg_measured"] = float(np.degrees(np.mean(tail)))
+        return [self._accept(fit, step)]
+
+    def _leg(self, with_fatigue: bool) -> LegParams:
+        v = self.values
+        knee = knee_from_groups(self._passive(), v["alpha"], v["d2"], self._torque_length(), v.get("c3", 0.0))
+        fatigue = FatigueParams(v["T_f"], v["T_r"], v["mu_min"]) if with_fatigue else None
+        return LegParams(knee=knee, Ta=v["Ta"], fatigue=fatigue)
+
+    def _fit_sinusoid(self, step: StepSamples, mu0: float = 1.0, with_fatigue: bool = False) -> list[FitResult]:
+        self._require(step, "threshold_mA", "saturation_mA", "mgl", "c0", "Ta", "alpha", "d2")
+        stim = step.mask("stimulate")
+        settle = np.flatnonzero(step.mask("settle"))
+        last = settle[step.t_s[settle] > step.t_s[settle[-1]] - 0.5] if settle.size else []
+        rate = float(np.polyfit(step.t_s[last], step.knee_rad[last], 1)[0]) if len(last) > 3 else 0.0
+        fit = fit_torque_velocity(step.t_s[stim], step.knee_rad[stim], step.applied_mA[stim],
+                                  self._leg(with_fatigue), self.values["threshold_mA"], self.values["saturation_mA"],
+                                  phi_dot0_rad_s=rate, mu0=mu0)
+        if with_fatigue:
+            fit.method += ", with the fatigue model"
+        return [self._accept(fit, step)]
+
+    def _fatigue_inputs(self, step: StepSamples):
+        timeline_t, timeline_i, offsets = self.timeline()
+        start = offsets[self.steps.index(step)]
+        idx = start + np.arange(step.t_s.size)
+        settle = np.flatnonzero(step.mask("settle"))
+        settle = settle[step.t_s[settle] > step.t_s[settle[-1]] - 1.0]
+        baseline = float(np.mean(step.torque_Nm[settle]))
+        return timeline_t, timeline_i, idx, step.torque_Nm - baseline
+
+    def _fit_fatigue(self, step: StepSamples) -> list[FitResult]:
+        self._require(step, "threshold_mA", "saturation_mA", "Ta")
+        t, current, idx, active = self._fatigue_inputs(step)
+        split = fit_fatigue_split(step.t_s, active, step.phase, step.phase_names, step.segment)
+        split.steps = (step.group,)
+        self.alternatives["fatigue"] = split
+        init = FatigueParams(**split.params)
+        fit = fit_fatigue_ode(t, current, idx, active, self.values["threshold_mA"], self.values["saturation_mA"],
+                              self.values["Ta"], init=init)
+        fit.extra["split_fit"] = {k: float(v) for k, v in split.params.items()}
+        return [self._accept(fit, step)]
+
+    # -- the session's timeline and fitness ----------------------------------------------------
+    def timeline(self) -> tuple[np.ndarray, np.ndarray, list[int]]:
+        """Return the session's sample times (s), applied currents (mA) and each step's offset.
+
+        After each step's last sample a zero-current sample is added one interval later: the
+        runner switches stimulation off between steps.
+        """
+        times, currents, offsets, n = [], [], [], 0
+        for s in self.steps:
+            offsets.append(n)
+            dt = s.t_s[1] - s.t_s[0] if s.t_s.size > 1 else 0.01
+            times += [s.t_s, [s.t_s[-1] + dt]]
+            currents += [s.applied_mA, [0.0]]
+            n += s.t_s.size + 1
+        return np.concatenate(times), np.concatenate(currents), offsets
+
+    def session_fitness(self) -> list[np.ndarray]:
+        """Return the fitness at every sample of every step, from a rested start, by the fitted model."""
+        v = self.values
+        t, current, offsets = self.timeline()
+        dt = np.diff(t, append=t[-1])
+        u = normalized_stimulation(current, v["threshold_mA"], v["saturation_mA"])
+        _, a_mean = activation_response(u, dt, v["Ta"])
+        mu = fitness_response(a_mean, dt, FatigueParams(v["T_f"], v["T_r"], v["mu_min"]))
+        return [mu[o:o + s.t_s.size] for o, s in zip(offsets, self.steps)]
+
+    def _last(self, kind: str) -> StepSamples | None:
+        found = [s for s in self.steps if s.kind == kind]
+        return found[-1] if found else None
+
+    # -- pass 2 --------------------------------------------------------------------------------
+    def refine(self) -> list[FitResult]:
+        """Repeat the fatigue-sensitive fits with the session's fitness; return the final fits.
+
+        Does nothing unless this session identified the fatigue model.
+        """
+        fatigue_step = self._last("fatigue")
+        if fatigue_step is None or "fatigue" not in self.fits:
+            return []
+        ramp, iso, sine = self._last("threshold_ramp"), self._last("isometric"), self._last("sinusoid")
+        keys = ("threshold_mA", "saturation_mA", "Ta", "T_f", "T_r", "mu_min")
+        for _ in range(self.refine_iterations):
+            before = np.array([self.values[k] for k in keys])
+            mus = self.session_fitness()
+            if ramp is not None:
+                self._fit_threshold_ramp(ramp, mus[self.steps.index(ramp)])
+            if iso is not None:
+                self._fit_isometric(iso, mus[self.steps.index(iso)])
+            self._fit_fatigue(fatigue_step)
+            after = np.array([self.values[k] for k in keys])
+            if np.all(np.abs(after - before) <= 1e-3 * np.maximum(np.abs(before), 1e-2)):
+                break
+        if sine is not None:
+            mu0 = float(self.session_fitness()[self.steps.index(sine)][sine.mask("stimulate")][0])
+            self._fit_sinusoid(sine, mu0=mu0, with_fatigue=True)
+        return [f for g, f in self.fits.items() if g in ("recruitment", "activation", "torque_length", "fatigue",
+                                                        "torque_velocity")]
+
+    # -- the result ------------------------------------------------------------------------------
+    def rest_angle_rad(self) -> float:
+        """Return the anatomical angle where the identified relaxed leg rests (gravity = passive)."""
+        from scipy.optimize import brentq
+        k = knee_from_groups(self._passive(), 1.0, 0.0)
+        f = lambda phi: gravity_torque(phi, k) + passive_torque(phi, 0.0, k)  # noqa: E731
+        grid = np.linspace(-0.3, 2.6, 600)
+        crossing = np.flatnonzero(np.diff(np.sign(f(grid))) > 0)
+        if crossing.size == 0:
+            raise FitError("the identified passive torque has no rest angle between -17 and 149 deg")
+        i = crossing[0]
+        return float(brentq(f, grid[i], grid[i + 1]))
+
+    def subject(self, subject_id: str, stimulation: Stimulation, provenance: dict) -> Subject:
+        """Return the identified subject (existing values kept where this session fitted none).
+
+        ``theta_eq`` is set so that ``theta = 0`` is the identified model's relaxed rest, the
+        "equilibrium position" of Fig. 4.1: it is a coordinate choice the data can't otherwise fix.
+        """
+        v = self.values
+        knee = None
+        if self.has("mgl", "d1", "phi0", "d3", "d4", "d5", "d6", "c0", "c1", "c2", "alpha", "d2", "c3"):
+            theta_eq = math.pi / 2 - self.rest_angle_rad()
+            knee = KneeParams(alpha=v["alpha"], beta=v["alpha"] * v["mgl"], theta_eq=theta_eq, phi0=v["phi0"],
+                              d1=v["d1"], d2=v["d2"], d3=v["d3"], d4=v["d4"], d5=v["d5"], d6=v["d6"],
+                              c0=v["c0"], c1=v["c1"], c2=v["c2"], c3=v["c3"])
+        elif self.base is not None:
+            knee = self.base.knee
+        recruitment = self.fits.get("recruitment")
+        stim = Stimulation(threshold_mA=v.get("threshold_mA"), saturation_mA=v.get("saturation_mA"),
+                           frequency_Hz=stimulation.frequency_Hz, pulse_width_us=stimulation.pulse_width_us,
+                           max_mA=stimulation.max_mA,
+                           threshold_rule_mA=recruitment.extra.get("threshold_rule_mA") if recruitment else
+                           stimulation.threshold_rule_mA,
+                           saturation_rule_mA=recruitment.extra.get("saturation_rule_mA") if recruitment else
+                           stimulation.saturation_rule_mA)
+        fatigue = FatigueParams(v["T_f"], v["T_r"], v["mu_min"]) if self.has("T_f", "T_r", "mu_min") else None
+        base = self.base
+        return Subject(id=subject_id, knee=knee, Ta=v.get("Ta"), stimulation=stim, fatigue=fatigue,
+                       description=base.description if base else "",
+                       source="identified by fesrun", identification=provenance)

@@ -1,0 +1,90 @@
+"""In-memory record of one step's samples, filled by the control loop, read by the store's writer.
+
+The loop writes one row per sample into preallocated numpy arrays and then bumps ``filled``; the
+store's writer thread copies rows ``[written, filled)`` to HDF5. Rows below ``filled`` are never
+written again, so the two need no lock (an int read under the GIL is atomic).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+# name: (dtype, unit, meaning). Raw sensor values are kept as the rig gave them.
+COLUMNS: dict[str, tuple] = {
+    "t_s": (np.float64, "s", "session time of the sample"),
+    "command_mA": (np.float32, "mA", "current the plan or controller asked for"),
+    "applied_mA": (np.float32, "mA", "current the stimulator applied, after the clamp"),
+    "clamp": (np.int8, "", "why the clamp changed the command: 0 not, 1 ceiling, 2 slew, 3 negative"),
+    "encoder_counts": (np.int32, "counts", "knee encoder, counts (grow with flexion)"),
+    "force_N": (np.float64, "N", "load-cell force, extension positive"),
+    "lock_knee_deg": (np.float32, "deg", "angle the arm was locked at; NaN when free"),
+    "segment": (np.int16, "", "train/hold/drop index within the step; -1 none"),
+    "phase": (np.int8, "", "index into the step's phase_names attribute"),
+}
+# Derived columns the writer adds from raw ones and the rig's calibration.
+DERIVED: dict[str, tuple] = {
+    "knee_deg": (np.float64, "deg", "anatomical knee angle from the encoder (0 = full extension)"),
+    "torque_Nm": (np.float64, "N m", "knee torque from the load cell, extension positive"),
+}
+CLAMP_CODES = {None: 0, "ceiling": 1, "slew": 2, "negative": 3}
+
+
+@dataclass
+class StepRecord:
+    """The samples of one step.
+
+    Attributes
+    ----------
+    group : str
+        Name of the step's HDF5 group (``01_threshold_ramp``).
+    attrs : dict
+        Step attributes to store (kind, settings, phase names...).
+    columns : dict of ndarray
+        Preallocated columns of :data:`COLUMNS`.
+    filled : int
+        Rows written so far.
+    """
+
+    group: str
+    attrs: dict
+    capacity: int
+    columns: dict = field(default_factory=dict)
+    filled: int = 0
+    status: str = "running"
+
+    def __post_init__(self):
+        if not self.columns:
+            self.columns = {name: np.zeros(self.capacity, dtype=spec[0]) for name, spec in COLUMNS.items()}
+
+    def append(self, t_s, command_mA, applied_mA, clamp, encoder_counts, force_N, lock_knee_deg, segment, phase):
+        """Add one sample (called once per sample by the control loop)."""
+        i = self.filled
+        if i >= self.capacity:
+            self._grow()
+        c = self.columns
+        c["t_s"][i] = t_s
+        c["command_mA"][i] = command_mA
+        c["applied_mA"][i] = applied_mA
+        c["clamp"][i] = clamp
+        c["encoder_counts"][i] = encoder_counts
+        c["force_N"][i] = force_N
+        c["lock_knee_deg"][i] = lock_knee_deg
+        c["segment"][i] = segment
+        c["phase"][i] = phase
+        self.filled = i + 1
+
+    def _grow(self):
+        new_capacity = max(16, 2 * self.capacity)
+        grown = {}
+        for name, column in self.columns.items():
+            bigger = np.zeros(new_capacity, dtype=column.dtype)
+            bigger[: self.capacity] = column
+            grown[name] = bigger
+        self.columns, self.capacity = grown, new_capacity   # one assignment: the writer sees old or new
+
+    def view(self) -> dict:
+        """Return the filled part of every column (views, not copies)."""
+        n, cols = self.filled, self.columns
+        return {name: column[:n] for name, column in cols.items()}

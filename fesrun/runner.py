@@ -1,0 +1,132 @@
+"""The sampled loop: executes step plans on a rig, paces time, enforces safety, streams samples.
+
+One sample of the loop, in this order:
+
+1. move or free the arm if the plan's lock angle changed;
+2. read the sensors (the state at the start of the interval);
+3. command the current for the interval -- through the rig's clamp, always;
+4. record the sample (the store's writer thread takes it to disk, off this path);
+5. wait for the next sample time (the simulator integrates, a real rig sleeps).
+
+Any exception, Ctrl-C or SIGTERM stops stimulation *first*, then the session is marked aborted and
+its samples are kept. A realtime run that misses its deadline ``max_late_samples`` times in a row
+stops the same way.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import threading
+import time
+from contextlib import contextmanager
+from typing import Callable
+
+from .errors import DeadlineError, DeviceError
+from .plans import StepPlan
+from .protocols import Step
+from .records import CLAMP_CODES, StepRecord
+from .rig.interfaces import Rig
+from .store import SessionStore
+
+ProgressFn = Callable[[Step, float, float], None]   # (step, seconds done in step, step duration s)
+
+
+class Runner:
+    """Run plans on a rig and record them into a session store.
+
+    Parameters
+    ----------
+    rig : Rig
+        Its ``stimulator`` is the clamped one.
+    store : SessionStore
+    channel : int
+        Stimulator channel of the quadriceps.
+    pulse_width_us : float
+    sample_rate_Hz : float
+    progress : callable, optional
+        Called about 10 times a second of wall time with ``(step, done_s, total_s)``.
+    max_late_samples : int
+        Consecutive samples later than one sample interval that stop a realtime run.
+    """
+
+    def __init__(self, rig: Rig, store: SessionStore, channel: int, pulse_width_us: float, sample_rate_Hz: float,
+                 progress: ProgressFn | None = None, max_late_samples: int = 5):
+        self.rig = rig
+        self.store = store
+        self.channel = channel
+        self.pulse_width_us = pulse_width_us
+        self.dt_s = 1.0 / sample_rate_Hz
+        self.progress = progress
+        self.max_late_samples = max_late_samples
+        self._lock_rad = math.nan
+
+    def run_step(self, step: Step, plan: StepPlan) -> StepRecord:
+        """Execute one step's plan and return its record (also streamed to the store)."""
+        rig, store = self.rig, self.store
+        stim, sensors, clock, fixture = rig.stimulator, rig.sensors, rig.clock, rig.fixture
+        attrs = {"kind": step.kind, "name": step.name, "index": step.index, "settings": step.params,
+                 "phase_names": list(plan.phase_names), "notes": plan.notes, "protocol_line": step.line,
+                 "sample_rate_Hz": 1.0 / self.dt_s}
+        record = StepRecord(group=step.group, attrs=attrs, capacity=plan.n)
+        store.begin_step(record, rig.calibration)
+        currents = plan.current_mA.tolist()
+        locks = plan.lock_knee_rad.tolist()
+        segments = plan.segment.tolist()
+        phases = plan.phase.tolist()
+        dt, ch, pw = self.dt_s, self.channel, self.pulse_width_us
+        t0 = clock.now()
+        late_streak = 0
+        next_report = time.monotonic()
+        duration = plan.n * dt
+        append = record.append
+        for k in range(plan.n):
+            t = t0 + k * dt
+            lock = locks[k]
+            if lock != self._lock_rad and not (lock != lock and self._lock_rad != self._lock_rad):
+                if lock != lock:            # NaN: free
+                    fixture.release()
+                else:
+                    fixture.lock(lock)
+                self._lock_rad = lock
+            reading = sensors.read()
+            command = currents[k]
+            applied = stim.set_pulses(ch, command, pw)
+            append(t, command, applied, CLAMP_CODES[stim.last_clamp], reading.encoder_counts, reading.force_N,
+                   math.degrees(lock), segments[k], phases[k])
+            if store.error is not None:
+                raise DeviceError(f"writing the results file failed: {store.error}")
+            lateness = clock.wait_until(t + dt)
+            if lateness > dt:
+                late_streak += 1
+                if late_streak >= self.max_late_samples:
+                    raise DeadlineError(f"the loop was late by more than one sample ({dt * 1e3:.0f} ms) "
+                                        f"{late_streak} times in a row at t = {t:.2f} s")
+            else:
+                late_streak = 0
+            if self.progress is not None and time.monotonic() >= next_report:
+                self.progress(step, (k + 1) * dt, duration)
+                next_report = time.monotonic() + 0.1
+        # Between steps nothing is stimulated, whatever the next step does first.
+        stim.set_pulses(ch, 0.0, pw)
+        store.end_step(record, "complete")
+        if self.progress is not None:
+            self.progress(step, duration, duration)
+        return record
+
+
+@contextmanager
+def sigterm_as_interrupt():
+    """Turn SIGTERM into KeyboardInterrupt for the block, so a killed run stops stimulation first."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        raise KeyboardInterrupt("SIGTERM")
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)

@@ -1,0 +1,197 @@
+"""An identification session end to end: validate, run the protocol on a rig, fit, write the subject.
+
+Everything a user can get wrong is checked before the stimulator starts (exit code 2, nothing
+stimulated, no results file). Once running, any error stops stimulation first; the session file
+is then marked ``aborted`` and keeps every sample.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import secrets
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+
+from . import __version__
+from .errors import FesrunError, InputError, RunAborted
+from .identify.procedure import Identification, StepSamples
+from .identify.result import FitResult
+from .plans import compile_step, summarize
+from .protocols import Protocol, builtin_protocol, load_protocol
+from .rig import SimRigConfig, StimulationLimits, check_rig, load_rig_config, make_sim_rig
+from .runner import ProgressFn, Runner, sigterm_as_interrupt
+from .store import SessionStore
+from .subjects import Stimulation, Subject, find_virtual_subject, load_subject, save_subject, subject_text
+
+_SUBJECT_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+
+
+@dataclass
+class IdentifyOutcome:
+    """What an identification produced."""
+
+    subject: Subject
+    subject_path: Path
+    results_path: Path
+    fits: dict                     # group -> FitResult in force
+    alternatives: dict             # group -> FitResult of a non-default method (the split fatigue fit)
+    plant: Subject
+    protocol: Protocol
+    stale_marked: list = field(default_factory=list)
+    clamp_counts: dict = field(default_factory=dict)
+    protocol_time_s: float = 0.0
+
+
+@dataclass
+class PreparedSession:
+    """Validated inputs of an identification; nothing has run yet."""
+
+    subject_id: str
+    protocol: Protocol
+    plant: Subject
+    plant_path: Path
+    existing: Subject | None
+    rig_config: SimRigConfig
+    limits: StimulationLimits
+    seed: int
+    subjects_dir: Path
+    results_dir: Path
+
+
+def check_subject_id(subject_id: str) -> str:
+    """Return ``subject_id`` if it is usable as a file name, else raise :class:`InputError`."""
+    if not _SUBJECT_ID.match(subject_id):
+        raise InputError(f"subject id {subject_id!r} must start with a letter or digit and hold only letters, "
+                         f"digits, '.', '_' and '-' (at most 64 characters)")
+    return subject_id
+
+
+def prepare_identify(subject_id: str, protocol_path: str | Path | None = None, plant_path: str | Path | None = None,
+                     seed: int | None = None, subjects_dir: str | Path = "subjects",
+                     results_dir: str | Path = "results", rig_path: str | Path | None = None) -> PreparedSession:
+    """Validate everything an identification needs; raise :class:`InputError` (exit 2) on any problem."""
+    check_subject_id(subject_id)
+    subjects_dir, results_dir = Path(subjects_dir), Path(results_dir)
+    subject_file = subjects_dir / f"{subject_id}.yaml"
+    existing = load_subject(subject_file, require_model=False) if subject_file.is_file() else None
+    if existing is not None and existing.id != subject_id:
+        raise InputError(f"{subject_file}: its id is {existing.id!r}, not {subject_id!r}")
+    plant_path = Path(plant_path) if plant_path else find_virtual_subject(subject_id, [subjects_dir])
+    plant = load_subject(plant_path, require_model=True)
+    rig_config = load_rig_config(rig_path)
+    known = Identification(base=existing).known_for_protocol()
+    protocol = load_protocol(protocol_path or builtin_protocol("identify"), known=known)
+    if protocol.stimulation["channel"] != rig_config.quadriceps_channel:
+        raise InputError(f"{protocol.path}: stimulation.channel = {protocol.stimulation['channel']} but the rig's "
+                         f"quadriceps electrodes are on channel {rig_config.quadriceps_channel}")
+    # The participant's own limit: their subject file if there is one, else the plant's (for a
+    # virtual participant the plant file stands for the person).
+    person_max = existing.stimulation.max_mA if existing is not None else plant.stimulation.max_mA
+    max_mA = min(protocol.stimulation["max_mA"], person_max, rig_config.ceiling_mA)
+    peak = summarize(protocol).peak_mA
+    if peak > max_mA + 1e-9:
+        raise InputError(f"{protocol.path}: the protocol asks for {peak:g} mA but this run is limited to "
+                         f"{max_mA:g} mA (protocol {protocol.stimulation['max_mA']:g}, participant {person_max:g}, "
+                         f"rig ceiling {rig_config.ceiling_mA:g})")
+    if rig_config.slew_mA_per_s * protocol.dt_s < rig_config.current_resolution_mA:
+        raise InputError(f"the rig's slew limit ({rig_config.slew_mA_per_s:g} mA/s) can't raise the current by one "
+                         f"step ({rig_config.current_resolution_mA:g} mA) within a sample ({protocol.dt_s:g} s)")
+    limits = StimulationLimits(max_mA=max_mA, slew_mA_per_s=rig_config.slew_mA_per_s)
+    if seed is None:
+        seed = secrets.randbelow(2**31)
+    return PreparedSession(subject_id, protocol, plant, plant_path, existing, rig_config, limits, int(seed),
+                           subjects_dir, results_dir)
+
+
+def _provenance(results_path: Path, protocol: Protocol, fits: dict) -> dict:
+    return {
+        "results": str(results_path), "protocol": protocol.path, "protocol_sha256": protocol.sha256,
+        "date": datetime.now(timezone.utc).isoformat(timespec="seconds"), "fesrun_version": __version__,
+        "fits": {group: {"steps": list(f.steps), "rms": float(f.rms), "rms_unit": f.rms_unit, "method": f.method,
+                         "params": sorted(f.params)}
+                 for group, f in fits.items()},
+    }
+
+
+def run_identify(prepared: PreparedSession, realtime: bool = False, progress: ProgressFn | None = None,
+                 on_fit=None) -> IdentifyOutcome:
+    """Run a prepared identification on the simulated rig and write the subject file.
+
+    Parameters
+    ----------
+    prepared : PreparedSession
+    realtime : bool
+        Pace the simulator at wall-clock speed.
+    progress : callable, optional
+        ``progress(step, done_s, total_s)``.
+    on_fit : callable, optional
+        ``on_fit(fit_result)`` after each pass-1 fit.
+
+    Raises
+    ------
+    RunAborted
+        The run stopped (Ctrl-C, a device fault, a failed fit); stimulation is off and the
+        session file, marked ``aborted``, keeps its samples.
+    """
+    p = prepared
+    protocol = p.protocol
+    attrs = {
+        "protocol_path": protocol.path, "protocol_name": protocol.name, "protocol_text": protocol.text,
+        "protocol_sha256": protocol.sha256,
+        "subject_snapshot": subject_text(p.existing) if p.existing is not None else "",
+        "rig": {"kind": "sim", **p.rig_config.as_dict()}, "plant_path": str(p.plant_path),
+        "plant": subject_text(p.plant), "seed": p.seed, "realtime": realtime,
+        "limits": {"max_mA": p.limits.max_mA, "slew_mA_per_s": p.limits.slew_mA_per_s},
+    }
+    store = SessionStore.create(p.results_dir, p.subject_id, "identify", attrs)
+    rig = make_sim_rig(p.plant, p.rig_config, p.limits, p.seed, realtime)
+    check_rig(rig)
+    stim_settings = protocol.stimulation
+    runner = Runner(rig, store, stim_settings["channel"], stim_settings["pulse_width_us"], protocol.sample_rate_Hz,
+                    progress=progress)
+    ident = Identification(base=p.existing)
+    try:
+        with sigterm_as_interrupt():
+            rig.stimulator.start(stim_settings["frequency_Hz"], stim_settings["pulse_width_us"])
+            for step in protocol.steps:
+                plan = compile_step(step, ident.plan_context(protocol.sample_rate_Hz))
+                record = runner.run_step(step, plan)
+                samples = StepSamples.from_columns(record.group, record.attrs, record.view(), rig.calibration)
+                for fit in ident.add_step(samples):
+                    store.write_fit(f"pass1_{fit.group}", fit.as_record())
+                    if on_fit is not None:
+                        on_fit(fit)
+            rig.stimulator.stop()
+            ident.refine()
+    except BaseException as exc:
+        rig.stimulator.stop()                           # first, whatever happened
+        reason = "stopped by Ctrl-C" if isinstance(exc, KeyboardInterrupt) else f"{type(exc).__name__}: {exc}"
+        store.set_attrs(clamp_counts=rig.stimulator.clamp_counts)
+        store.finish("aborted", reason)
+        if isinstance(exc, (KeyboardInterrupt, FesrunError)):
+            raise RunAborted(f"{reason}; stimulation is off and the samples are kept in {store.path}",
+                             str(store.path)) from exc
+        raise
+    for group, fit in ident.fits.items():
+        store.write_fit(group, fit.as_record())
+    for group, fit in ident.alternatives.items():
+        store.write_fit(f"alternative_{group}", fit.as_record())
+    stimulation = p.existing.stimulation if p.existing is not None else Stimulation(
+        frequency_Hz=stim_settings["frequency_Hz"], pulse_width_us=stim_settings["pulse_width_us"],
+        max_mA=p.plant.stimulation.max_mA)
+    stimulation = Stimulation(threshold_mA=stimulation.threshold_mA, saturation_mA=stimulation.saturation_mA,
+                              frequency_Hz=stim_settings["frequency_Hz"],
+                              pulse_width_us=stim_settings["pulse_width_us"], max_mA=stimulation.max_mA,
+                              threshold_rule_mA=stimulation.threshold_rule_mA,
+                              saturation_rule_mA=stimulation.saturation_rule_mA)
+    subject = ident.subject(p.subject_id, stimulation, _provenance(store.path, protocol, ident.fits))
+    store.set_attrs(identified_subject=subject_text(subject), clamp_counts=rig.stimulator.clamp_counts)
+    protocol_time = rig.clock.now()
+    store.finish("complete")
+    subject_path = save_subject(subject, p.subjects_dir / f"{p.subject_id}.yaml")
+    return IdentifyOutcome(subject=subject, subject_path=subject_path, results_path=store.path, fits=ident.fits,
+                           alternatives=ident.alternatives, plant=p.plant, protocol=protocol,
+                           stale_marked=store.stale_marked, clamp_counts=dict(rig.stimulator.clamp_counts),
+                           protocol_time_s=protocol_time)

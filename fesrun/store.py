@@ -1,0 +1,536 @@
+"""One HDF5 file per session, streamed while the session runs and readable after a crash.
+
+Layout of ``<results>/<subject>/<UTC start>_<kind>.h5``::
+
+    /                 attrs: format, fesrun_version, subject_id, kind, status, start_time,
+                             end_time, pid, hostname, abort_reason, + the session's own attrs
+    /steps/<group>    attrs: the step's attrs, status, n_samples
+        <column>      1-D dataset per column of records.COLUMNS and records.DERIVED (attrs units,
+                      description)
+    /fits/<name>      attrs: scalar results; datasets: array results
+
+Crash safety. A writer thread appends the new rows of every running step and flushes the file
+every ``flush_interval_s``; nothing touches the file between flushes, so a process killed
+(SIGKILL, a crash) leaves the file as of its last flush. The file uses HDF5's default (earliest)
+format: ``libver="latest"`` and SWMR write superblock-v3 "file is open" flags that make a killed
+file refuse to open without ``h5clear``. HDF5's file lock (``flock``) keeps other processes from
+opening a file while it is being written; the OS drops it when the writer dies. A file left
+``status = "running"`` by a dead writer is marked ``"aborted"`` by :func:`mark_stale_sessions`,
+which :meth:`SessionStore.create` calls for the subject each time.
+
+Dict, list and None attributes are stored as JSON strings (:func:`encode_attr`) and decoded by
+the reader (:func:`decode_attr`), so a reader gets back what the writer was given.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import socket
+import threading
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from . import __version__
+from .records import COLUMNS, DERIVED, StepRecord
+from .rig.interfaces import Calibration
+
+FORMAT = "fesrun-session-1"
+CHUNK_ROWS = 4096
+STALE_REASON = ("the process writing it ended without closing it (killed or crashed); "
+                "samples up to its last flush are kept")
+# Root attributes the store owns; the caller's attrs may not overwrite them.
+RESERVED_ATTRS = frozenset({"format", "fesrun_version", "subject_id", "kind", "status", "start_time",
+                            "end_time", "pid", "hostname", "abort_reason"})
+_JSON_PREFIX = "json:"
+_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
+
+
+# --- attributes ---------------------------------------------------------------------------------
+
+def _json_default(value):
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    raise TypeError(f"{type(value).__name__} can't be stored in a JSON attribute")
+
+
+def encode_attr(value):
+    """Return ``value`` in a form HDF5 can store as an attribute.
+
+    str, bool, int, float, numpy scalars and numeric arrays are stored as they are; dict, list,
+    tuple and None become a ``"json:..."`` string. A str that itself starts with ``"json:"`` is
+    JSON-encoded too, so :func:`decode_attr` never mistakes it.
+
+    Raises
+    ------
+    TypeError
+        For any other type.
+    """
+    if isinstance(value, str):
+        return _JSON_PREFIX + json.dumps(value) if value.startswith(_JSON_PREFIX) else value
+    if isinstance(value, (bool, int, float, np.generic)):
+        return value
+    if isinstance(value, np.ndarray) and value.dtype.kind in "biuf":
+        return value
+    if value is None or isinstance(value, (dict, list, tuple)):
+        return _JSON_PREFIX + json.dumps(value, default=_json_default)
+    raise TypeError(f"{type(value).__name__} can't be stored as an HDF5 attribute")
+
+
+def decode_attr(value):
+    """Return the Python value an attribute read by h5py stands for (inverse of :func:`encode_attr`)."""
+    if isinstance(value, bytes):
+        value = value.decode("utf-8")
+    if isinstance(value, str):
+        return json.loads(value[len(_JSON_PREFIX):]) if value.startswith(_JSON_PREFIX) else value
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def _decode_all(attrs) -> dict:
+    return {name: decode_attr(value) for name, value in attrs.items()}
+
+
+# --- stale sessions -----------------------------------------------------------------------------
+
+def _utc_now() -> datetime:
+    return datetime.now(timezone.utc)
+
+
+def _iso(moment: datetime) -> str:
+    return moment.isoformat(timespec="milliseconds")
+
+
+def _pid_alive(pid: int) -> bool:
+    if os.name == "nt":
+        return True   # os.kill(pid, 0) would terminate the process on Windows: never guess there
+    if pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True   # exists, owned by someone else
+    return True
+
+
+def mark_stale_sessions(subject_dir: Path) -> list[Path]:
+    """Mark ``"aborted"`` the sessions in ``subject_dir`` whose writing process is gone.
+
+    A file is stale when its ``status`` is ``"running"``, its ``hostname`` is this host and no
+    process ``pid`` is alive (files written on another host are left alone). Its ``end_time`` is set
+    to now if empty, its ``abort_reason`` says what happened, and its steps still ``"running"``
+    become ``"aborted"`` with ``n_samples`` set to the rows on disk. Files that can't be opened
+    (one being written by a live process is locked) are skipped.
+
+    Parameters
+    ----------
+    subject_dir : Path
+        Folder of one subject's session files.
+
+    Returns
+    -------
+    list of Path
+        The files marked.
+    """
+    subject_dir = Path(subject_dir)
+    if not subject_dir.is_dir():
+        return []
+    host, marked = socket.gethostname(), []
+    for path in sorted(subject_dir.glob("*.h5")):
+        try:
+            with h5py.File(path, "r") as f:   # read-only first: most files are not stale
+                a = f.attrs
+                stale = (decode_attr(a.get("status")) == "running" and decode_attr(a.get("hostname")) == host
+                         and not _pid_alive(int(a.get("pid", 0))))
+            if not stale:
+                continue
+            with h5py.File(path, "r+") as f:
+                f.attrs["status"] = "aborted"
+                if not decode_attr(f.attrs.get("end_time", "")):
+                    f.attrs["end_time"] = _iso(_utc_now())
+                f.attrs["abort_reason"] = STALE_REASON
+                for group in f.get("steps", {}).values():
+                    if decode_attr(group.attrs.get("status")) == "running":
+                        group.attrs["status"] = "aborted"
+                        group.attrs["n_samples"] = min((d.shape[0] for d in group.values()), default=0)
+        except OSError:
+            continue
+        marked.append(path)
+    return marked
+
+
+# --- writer -------------------------------------------------------------------------------------
+
+@dataclass
+class _Stream:
+    """A registered step: its record, its HDF5 datasets and how many rows are on disk."""
+
+    record: StepRecord
+    calibration: Calibration
+    group: h5py.Group
+    datasets: dict
+    written: int = 0
+
+
+class SessionStore:
+    """The HDF5 file of one running session; create it with :meth:`create`.
+
+    Attributes
+    ----------
+    path : Path
+        The session file.
+    stale_marked : list of Path
+        Files :func:`mark_stale_sessions` marked when this store was created.
+    error : Exception or None
+        What stopped the writer thread, if anything; the control loop checks it.
+    """
+
+    def __init__(self, path: Path, file: h5py.File, flush_interval_s: float, stale_marked: list[Path]):
+        self.path = path
+        self.stale_marked = stale_marked
+        self.error: BaseException | None = None
+        self._file = file
+        self._flush_interval_s = flush_interval_s
+        self._lock = threading.Lock()       # every h5py call on this file is made under it
+        self._streams: dict[str, _Stream] = {}
+        self._stop = threading.Event()
+        self._closed = False
+        self._thread = threading.Thread(target=self._run, name=f"fesrun-store {path.name}", daemon=True)
+        self._thread.start()
+
+    @classmethod
+    def create(cls, results_dir, subject_id: str, kind: str, attrs: dict,
+               flush_interval_s: float = 0.5) -> SessionStore:
+        """Create a new session file and start streaming to it.
+
+        Parameters
+        ----------
+        results_dir : path-like
+            Root of the results; the file goes in ``results_dir/subject_id``.
+        subject_id : str
+            Subject the session belongs to.
+        kind : str
+            Kind of session (``identify``, ``trial``...), part of the file name.
+        attrs : dict
+            Session attributes to store at the root (see :func:`encode_attr`).
+        flush_interval_s : float
+            Time in s between two writes of the new rows to disk.
+
+        Returns
+        -------
+        SessionStore
+        """
+        for label, name in (("subject_id", subject_id), ("kind", kind)):
+            if not _NAME.match(name):
+                raise ValueError(f"{label} {name!r} can't be used in a file name")
+        if not flush_interval_s > 0:
+            raise ValueError(f"flush_interval_s = {flush_interval_s} must be positive")
+        clash = RESERVED_ATTRS & set(attrs)
+        if clash:
+            raise ValueError(f"attrs may not set the store's own attributes {sorted(clash)}")
+        encoded = {name: encode_attr(value) for name, value in attrs.items()}   # fail before creating
+
+        subject_dir = Path(results_dir) / subject_id
+        stale = mark_stale_sessions(subject_dir)
+        subject_dir.mkdir(parents=True, exist_ok=True)
+        now = _utc_now()
+        stem = f"{now:%Y-%m-%dT%H-%M-%S}_{kind}"
+        for n in range(1, 1000):
+            path = subject_dir / (f"{stem}.h5" if n == 1 else f"{stem}-{n}.h5")
+            try:
+                file = h5py.File(path, "x")   # exclusive: never overwrite another session
+                break
+            except FileExistsError:
+                continue
+        else:
+            raise FileExistsError(f"too many sessions named {stem} in {subject_dir}")
+        try:
+            file.attrs.update({
+                "format": FORMAT, "fesrun_version": __version__, "subject_id": subject_id, "kind": kind,
+                "status": "running", "start_time": _iso(now), "end_time": "", "pid": os.getpid(),
+                "hostname": socket.gethostname(), "abort_reason": "", **encoded})
+            file.create_group("steps")
+            file.create_group("fits")
+            file.flush()
+        except BaseException:
+            file.close()
+            path.unlink()
+            raise
+        return cls(path, file, flush_interval_s, stale)
+
+    # context manager: a session that raises is kept, marked aborted
+    def __enter__(self) -> SessionStore:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        if exc is None:
+            self.finish("complete")
+        else:
+            self.finish("aborted", repr(exc))
+        return False
+
+    def _check_open(self):
+        if self._closed:
+            raise RuntimeError(f"the session store {self.path} is finished")
+
+    def begin_step(self, record: StepRecord, calibration: Calibration) -> None:
+        """Create the step's group and stream ``record`` to it from now on.
+
+        Parameters
+        ----------
+        record : StepRecord
+            The step's samples; its rows are written as the control loop fills them.
+        calibration : Calibration
+            Turns the raw encoder and load-cell columns into ``knee_deg`` and ``torque_Nm``.
+        """
+        self._check_open()
+        for name in COLUMNS:
+            if np.ndim(record.columns.get(name)) != 1:
+                raise ValueError(f"step {record.group}: column {name} is missing or not 1-D")
+        with self._lock:
+            group = self._file["steps"].create_group(record.group)
+            group.attrs.update({name: encode_attr(value) for name, value in record.attrs.items()})
+            group.attrs["status"] = "running"
+            datasets = {}
+            for name, (dtype, units, description) in {**COLUMNS, **DERIVED}.items():
+                ds = group.create_dataset(name, shape=(0,), maxshape=(None,), chunks=(CHUNK_ROWS,), dtype=dtype)
+                ds.attrs["units"] = units
+                ds.attrs["description"] = description
+                datasets[name] = ds
+            self._file.flush()
+            self._streams[record.group] = _Stream(record, calibration, group, datasets)
+
+    def rows_flushed(self, record: StepRecord) -> int:
+        """Return how many rows of the registered ``record`` were on disk at the last flush."""
+        return self._streams[record.group].written
+
+    def _append(self, stream: _Stream, n: int) -> None:
+        """Write rows ``[stream.written, n)`` of every column: one append per dataset."""
+        lo, cal = stream.written, stream.calibration
+        cols = stream.record.columns   # read after ``filled``: rows below it are final in either copy
+        rows = {name: cols[name][lo:n] for name in COLUMNS}
+        rows["knee_deg"] = np.degrees(cal.knee_rad(rows["encoder_counts"].astype(np.float64)))
+        rows["torque_Nm"] = cal.torque_Nm(rows["force_N"])
+        for name, ds in stream.datasets.items():
+            ds.resize((n,))
+            ds[lo:n] = rows[name]
+
+    def _write_pending(self) -> None:
+        """Append every registered record's new rows, then flush (caller holds the lock)."""
+        done = []
+        for stream in self._streams.values():
+            n = stream.record.filled   # read once: the loop may add rows meanwhile
+            if n > stream.written:
+                self._append(stream, n)
+                done.append((stream, n))
+        if done:
+            self._file.flush()
+            # counted only once flushed; rewriting rows after a failed flush is harmless
+            for stream, n in done:
+                stream.written = n
+
+    def _run(self):
+        while not self._stop.wait(self._flush_interval_s):
+            try:
+                with self._lock:
+                    self._write_pending()
+            except Exception as exc:   # kept for the control loop; the thread writes no more
+                self.error = exc
+                return
+
+    def end_step(self, record: StepRecord, status: str) -> None:
+        """Write the step's remaining rows, set its ``status`` and ``n_samples``, stop streaming it.
+
+        Parameters
+        ----------
+        record : StepRecord
+            A record passed to :meth:`begin_step`.
+        status : str
+            ``"complete"``, ``"aborted"``...
+        """
+        self._check_open()
+        with self._lock:
+            stream = self._streams.pop(record.group)
+            try:
+                n = record.filled
+                if n > stream.written:
+                    self._append(stream, n)
+                    stream.written = n
+            finally:
+                stream.group.attrs["status"] = status
+                stream.group.attrs["n_samples"] = stream.written
+                self._file.flush()
+
+    def write_fit(self, name: str, result: dict) -> None:
+        """Store a fit's result in ``/fits/<name>``, replacing any earlier one.
+
+        Parameters
+        ----------
+        name : str
+            Name of the fit.
+        result : dict
+            numpy arrays become datasets; everything else an attribute (see :func:`encode_attr`).
+        """
+        self._check_open()
+        with self._lock:
+            fits = self._file["fits"]
+            if name in fits:
+                del fits[name]
+            group = fits.create_group(name)
+            for key, value in result.items():
+                if isinstance(value, np.ndarray):
+                    group.create_dataset(key, data=value)
+                else:
+                    group.attrs[key] = encode_attr(value)
+            self._file.flush()
+
+    def set_attrs(self, **attrs) -> None:
+        """Add or update session attributes at the root (not the store's own, see ``RESERVED_ATTRS``)."""
+        self._check_open()
+        clash = RESERVED_ATTRS & set(attrs)
+        if clash:
+            raise ValueError(f"set_attrs may not set the store's own attributes {sorted(clash)}")
+        encoded = {name: encode_attr(value) for name, value in attrs.items()}
+        with self._lock:
+            self._file.attrs.update(encoded)
+            self._file.flush()
+
+    def finish(self, status: str, reason: str = "") -> None:
+        """Stop the writer, write every remaining row, record ``status`` and close the file.
+
+        Steps still streaming get the same ``status``. If the writer failed, a ``"complete"``
+        status becomes ``"aborted"`` and the error is added to the reason: rows may be missing.
+        A second call does nothing.
+
+        Parameters
+        ----------
+        status : str
+            ``"complete"``, ``"aborted"``...
+        reason : str
+            Why the session did not complete, for the ``abort_reason`` attribute.
+        """
+        if self._closed:
+            return
+        self._closed = True
+        self._stop.set()
+        self._thread.join()
+        with self._lock:
+            try:
+                try:
+                    self._write_pending()
+                except Exception as exc:
+                    self.error = self.error or exc
+                if self.error is not None:
+                    status = "aborted" if status == "complete" else status
+                    reason = "; ".join(filter(None, [reason, f"the writer failed: {self.error!r}"]))
+                for stream in self._streams.values():
+                    stream.group.attrs["status"] = status
+                    stream.group.attrs["n_samples"] = stream.written
+                self._file.attrs.update({"status": status, "end_time": _iso(_utc_now()), "abort_reason": reason})
+            finally:
+                self._streams.clear()
+                self._file.close()
+
+
+# --- reader -------------------------------------------------------------------------------------
+
+@dataclass
+class StepData:
+    """One step read from a session file.
+
+    Attributes
+    ----------
+    group : str
+        Name of the step's group.
+    attrs : dict
+        Decoded step attributes (``status``, ``n_samples`` and the step's own).
+    columns : dict of ndarray
+        Every column, in the order of ``records.COLUMNS`` then ``records.DERIVED``.
+    units : dict of str
+        Unit of each column (``""`` when dimensionless).
+    """
+
+    group: str
+    attrs: dict
+    columns: dict[str, np.ndarray]
+    units: dict[str, str] = field(default_factory=dict)
+
+
+@dataclass
+class SessionData:
+    """A session file read into memory.
+
+    Attributes
+    ----------
+    path : Path
+    attrs : dict
+        Decoded root attributes.
+    steps : dict of StepData
+        By group name, sorted by name (the order they ran in).
+    fits : dict of dict
+        By fit name: decoded attributes and arrays.
+    """
+
+    path: Path
+    attrs: dict
+    steps: dict[str, StepData]
+    fits: dict[str, dict]
+
+
+def open_session(path) -> SessionData:
+    """Read a whole session file (complete, aborted, or left by a killed process).
+
+    Parameters
+    ----------
+    path : path-like
+        A session file. One being written by a live process can't be opened (HDF5 file lock).
+
+    Returns
+    -------
+    SessionData
+    """
+    order = {name: i for i, name in enumerate({**COLUMNS, **DERIVED})}
+    with h5py.File(path, "r") as f:
+        steps = {}
+        for name in sorted(f.get("steps", {})):
+            group = f["steps"][name]
+            names = sorted(group, key=lambda c: (order.get(c, len(order)), c))
+            steps[name] = StepData(name, _decode_all(group.attrs), {c: group[c][()] for c in names},
+                                   {c: decode_attr(group[c].attrs.get("units", "")) for c in names})
+        fits = {}
+        for name in sorted(f.get("fits", {})):
+            group = f["fits"][name]
+            fits[name] = {**_decode_all(group.attrs), **{key: ds[()] for key, ds in group.items()}}
+        return SessionData(Path(path), _decode_all(f.attrs), steps, fits)
+
+
+def _session_key(path: Path):
+    # "<stamp>_<kind>-2.h5" sorts after "<stamp>_<kind>.h5", and -10 after -9
+    m = re.match(r"^(.*?)(?:-(\d+))?$", path.stem)
+    return (path.stem[:19], m.group(1), int(m.group(2) or 1))
+
+
+def list_sessions(results_dir, subject_id: str) -> list[Path]:
+    """Return the subject's session files, oldest first.
+
+    Parameters
+    ----------
+    results_dir : path-like
+        Root of the results.
+    subject_id : str
+
+    Returns
+    -------
+    list of Path
+    """
+    return sorted((Path(results_dir) / subject_id).glob("*.h5"), key=_session_key)
