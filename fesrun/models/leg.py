@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .fatigue import FatigueParams, fatigue_rate
-from .knee import (NUMPY, SCALAR, KneeParams, anatomical_angle, passive_stiffness, passive_torque,
+from .knee import (NUMPY, KneeParams, anatomical_angle, passive_stiffness, passive_torque,
                    torque_length, torque_length_slope, torque_velocity, torque_velocity_slope)
 
 STATE_NAMES = ("theta", "theta_dot", "activation", "fitness")
@@ -131,14 +131,46 @@ def jacobians(t, x, u, p: LegParams):
     return A, B
 
 
-def rk4_step(x: tuple, u: float, h: float, p: LegParams, tau_ext: float = 0.0) -> tuple:
-    """Advance the state by one classical Runge-Kutta step of ``h`` s (floats, fast path)."""
+def scalar_rhs(p: LegParams):
+    """Return ``f(theta, theta_dot, a, mu, u, tau_ext) -> (4 derivatives)`` for floats, fast.
+
+    The same equations as :func:`rhs` with every parameter bound as a local constant, because
+    the simulator and the response fits call it millions of times; ``tests/models`` checks the
+    two agree to rounding.
+    """
+    k, fat = p.knee, p.fatigue
+    alpha, beta, te, phi0 = k.alpha, k.beta, k.theta_eq, k.phi0
+    d1, d2, d3, d4, d5, d6 = k.d1, k.d2, k.d3, k.d4, k.d5, k.d6
+    c0, c1, c2, c3, c4 = k.c0, k.c1, k.c2, k.c3, k.c4
+    Ta = p.Ta
+    Tf, Tr, mn = (fat.T_f, fat.T_r, fat.mu_min) if fat is not None else (1.0, 1.0, 1.0)
+    exp, sin = math.exp, math.sin
+    half_pi = math.pi / 2
+    no_fatigue = fat is None
+
+    def f(th, thd, a, mu, u, ext):
+        phi = half_pi - th - te
+        psi_v = 1.0 - c3 * thd                 # phi_dot = -theta_dot
+        if psi_v < 0.0:
+            psi_v = 0.0
+        elif c4 is not None and psi_v > c4:
+            psi_v = c4
+        tau = (d1 * (phi - phi0) - d2 * thd + d3 * exp(d4 * phi) - d5 * exp(d6 * phi)
+               + ((c2 * phi + c1) * phi + c0) * psi_v * a * mu + ext)
+        dmu = 0.0 if no_fatigue else (mn - mu) * a / Tf + (1.0 - mu) * (1.0 - a) / Tr
+        return thd, -beta * sin(th + te) + alpha * tau, (u - a) / Ta, dmu
+
+    return f
+
+
+def rk4_step(f, x: tuple, u: float, h: float, tau_ext: float = 0.0) -> tuple:
+    """Advance the state by one classical Runge-Kutta step of ``h`` s (``f`` from :func:`scalar_rhs`)."""
     x0, x1, x2, x3 = x
-    k1 = _rhs(x0, x1, x2, x3, u, p, tau_ext, SCALAR)
+    k1 = f(x0, x1, x2, x3, u, tau_ext)
     h2 = 0.5 * h
-    k2 = _rhs(x0 + h2 * k1[0], x1 + h2 * k1[1], x2 + h2 * k1[2], x3 + h2 * k1[3], u, p, tau_ext, SCALAR)
-    k3 = _rhs(x0 + h2 * k2[0], x1 + h2 * k2[1], x2 + h2 * k2[2], x3 + h2 * k2[3], u, p, tau_ext, SCALAR)
-    k4 = _rhs(x0 + h * k3[0], x1 + h * k3[1], x2 + h * k3[2], x3 + h * k3[3], u, p, tau_ext, SCALAR)
+    k2 = f(x0 + h2 * k1[0], x1 + h2 * k1[1], x2 + h2 * k1[2], x3 + h2 * k1[3], u, tau_ext)
+    k3 = f(x0 + h2 * k2[0], x1 + h2 * k2[1], x2 + h2 * k2[2], x3 + h2 * k2[3], u, tau_ext)
+    k4 = f(x0 + h * k3[0], x1 + h * k3[1], x2 + h * k3[2], x3 + h * k3[3], u, tau_ext)
     h6 = h / 6.0
     return (x0 + h6 * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0]),
             x1 + h6 * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1]),
@@ -175,14 +207,16 @@ def simulate(p: LegParams, t_s: np.ndarray, u: np.ndarray, x0, max_step_s: float
     x = tuple(float(v) for v in x0)
     out[0] = x
     ext = np.zeros(n) if tau_ext is None else np.asarray(tau_ext, dtype=float)
-    dts = np.diff(t_s)
+    f = scalar_rhs(p)
+    dts = np.diff(t_s).tolist()
+    u_list, ext_list = u.tolist(), ext.tolist()
     for k in range(n - 1):
-        dt = float(dts[k])
+        dt = dts[k]
         m = max(1, math.ceil(dt / max_step_s - 1e-9))
         h = dt / m
-        uk, ek = float(u[k]), float(ext[k])
+        uk, ek = u_list[k], ext_list[k]
         for _ in range(m):
-            x = rk4_step(x, uk, h, p, ek)
+            x = rk4_step(f, x, uk, h, ek)
         out[k + 1] = x
     return out
 

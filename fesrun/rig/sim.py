@@ -14,8 +14,8 @@ import time
 import numpy as np
 
 from ..models import LegParams, normalized_stimulation, shank_angle
-from ..models.knee import anatomical_angle, load_cell_torque
-from ..models.leg import rk4_step, rk4_step_muscle
+from ..models.knee import SCALAR, anatomical_angle, load_cell_torque
+from ..models.leg import rk4_step, rk4_step_muscle, scalar_rhs
 from ..subjects import Subject
 from .config import SimRigConfig
 from .interfaces import Calibration, Reading, Rig
@@ -38,6 +38,7 @@ class SimPlant:
     def __init__(self, subject: Subject, substep_s: float = 1e-3, fixture_speed_rad_s: float = math.radians(90)):
         self.subject = subject
         self.params: LegParams = subject.leg_params()
+        self._rhs = scalar_rhs(self.params)
         self.knee = self.params.knee
         self.threshold_mA = subject.stimulation.threshold_mA
         self.saturation_mA = subject.stimulation.saturation_mA
@@ -60,7 +61,7 @@ class SimPlant:
         if not self.locked:
             return 0.0
         phi, phi_dot, phi_ddot = self._arm_motion(self.t)
-        return load_cell_torque(phi, phi_dot, self.x[2], self.x[3], self.knee, phi_ddot)
+        return load_cell_torque(phi, phi_dot, self.x[2], self.x[3], self.knee, phi_ddot, SCALAR)
 
     def rest_angle(self) -> float:
         """Return the anatomical angle in rad where the relaxed, free shank comes to rest."""
@@ -129,9 +130,9 @@ class SimPlant:
             self.x = (self.x[0], self.x[1], a, mu)
             self._apply_arm(t_s)
         else:
-            x = self.x
+            x, f = self.x, self._rhs
             for _ in range(m):
-                x = rk4_step(x, u, h, p)
+                x = rk4_step(f, x, u, h)
             self.x = x
             self.t = t_s
 
