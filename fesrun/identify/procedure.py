@@ -4,11 +4,12 @@ Pass 1 runs as the protocol goes (each step's fit right after it), because later
 earlier ones found: Test 3 stimulates at Test 1's saturation, Test 5 aims its amplitude with the
 model of Tests 1-4. Pass 1 assumes an unfatigued muscle.
 
-Pass 2 runs once the fatigue model is known: the fitness over the whole session is integrated
-from its start (a rested muscle), and Test 1, Test 3 and the fatigue fit are repeated with it
-until they agree, then Test 5. Without it, the ramp's own fatigue bends the recruitment curve and
-Test 3's contractions read low (with Table 2.1's participant 1 the muscle is at about 70 % by the
-end of the ramp).
+Pass 2 runs once pass 1 has a fatigue model: recruitment, activation and fatigue are refitted
+jointly to every isometric record of the session with the fitness integrated from its start (a
+rested muscle) (:mod:`fesrun.identify.joint`), then the torque-length curve and Test 5 with the
+fatigue model. Without it, the ramp's own fatigue bends the recruitment curve and Test 3's
+contractions read low (with Table 2.1's participant 1 the muscle is at about 70 % by the end of
+the ramp; with Table 6.1's T_f = 2.9 s it is nearly exhausted).
 
 Everything here is arrays in, :class:`FitResult` out: no rig, no files.
 """
@@ -28,6 +29,7 @@ from ..plans import PlanContext
 from ..subjects import Stimulation, Subject
 from .fatigue import fit_fatigue_ode, fit_fatigue_split
 from .isometric import contractions, fit_activation, fit_torque_length
+from .joint import SHARED, IsometricRecord, fit_isometric_joint
 from .passive import fit_passive, hold_points
 from .pendulum import fit_pendulum, swings
 from .recruitment import fit_recruitment, train_torques
@@ -95,12 +97,9 @@ class Identification:
     ----------
     base : Subject or None
         The participant's existing file: values no step of this protocol identifies are kept.
-    refine_iterations : int
-        Maximum pass-2 iterations.
     """
 
     base: Subject | None = None
-    refine_iterations: int = 4
     steps: list = field(default_factory=list)
     fits: dict = field(default_factory=dict)        # group -> FitResult (the value in force)
     alternatives: dict = field(default_factory=dict)  # group -> FitResult of a non-default method
@@ -280,27 +279,66 @@ class Identification:
         return found[-1] if found else None
 
     # -- pass 2 --------------------------------------------------------------------------------
-    def refine(self) -> list[FitResult]:
-        """Repeat the fatigue-sensitive fits with the session's fitness; return the final fits.
+    def _isometric_records(self, ramp, iso, fatigue_step) -> list[IsometricRecord]:
+        _, _, offsets = self.timeline()
+        records = []
+        if ramp is not None:
+            lead = np.flatnonzero(ramp.mask("lead"))
+            lead = lead[ramp.t_s[lead] >= ramp.t_s[lead[0]] + 1.0]        # the arm has arrived
+            baseline = float(np.mean(ramp.torque_Nm[lead]))
+            use = np.arange(lead[0], ramp.t_s.size)
+            records.append(IsometricRecord("ramp", offsets[self.steps.index(ramp)] + use,
+                                           ramp.torque_Nm[use] - baseline, float(np.mean(ramp.knee_rad[use]))))
+        if iso is not None:
+            off = offsets[self.steps.index(iso)]
+            for i, c in enumerate(contractions(iso.knee_rad, iso.torque_Nm, iso.segment, iso.phase, iso.phase_names)):
+                records.append(IsometricRecord(f"contraction_{i}", off + c.index, iso.torque_Nm[c.index] - c.baseline_Nm,
+                                               c.knee_rad))
+        _, _, idx, active = self._fatigue_inputs(fatigue_step)
+        settle_end = np.flatnonzero(fatigue_step.mask("settle"))[-1]
+        keep = np.arange(fatigue_step.t_s.size) > settle_end - int(0.5 * fatigue_step.t_s.size / max(
+            fatigue_step.t_s[-1] - fatigue_step.t_s[0], 1e-9))
+        records.append(IsometricRecord("fatigue", idx[keep], active[keep],
+                                       float(np.mean(fatigue_step.knee_rad[keep]))))
+        return records
 
-        Does nothing unless this session identified the fatigue model.
+    def refine(self) -> list[FitResult]:
+        """Refit recruitment, activation and fatigue jointly, then torque-length and Test 5.
+
+        Does nothing unless this session identified the fatigue model (pass 1's values start it).
         """
         fatigue_step = self._last("fatigue")
         if fatigue_step is None or "fatigue" not in self.fits:
             return []
         ramp, iso, sine = self._last("threshold_ramp"), self._last("isometric"), self._last("sinusoid")
-        keys = ("threshold_mA", "saturation_mA", "Ta", "T_f", "T_r", "mu_min")
-        for _ in range(self.refine_iterations):
-            before = np.array([self.values[k] for k in keys])
-            mus = self.session_fitness()
-            if ramp is not None:
-                self._fit_threshold_ramp(ramp, mus[self.steps.index(ramp)])
-            if iso is not None:
-                self._fit_isometric(iso, mus[self.steps.index(iso)])
-            self._fit_fatigue(fatigue_step)
-            after = np.array([self.values[k] for k in keys])
-            if np.all(np.abs(after - before) <= 1e-3 * np.maximum(np.abs(before), 1e-2)):
-                break
+        records = self._isometric_records(ramp, iso, fatigue_step)
+        t, current, _ = self.timeline()
+        init = {k: self.values[k] for k in SHARED}
+        joint = fit_isometric_joint(t, current, records, init, fix_recruitment=ramp is None,
+                                    current_max_mA=float(current.max()))
+        steps = [s for s in (ramp, iso, fatigue_step) if s is not None]
+        joint.steps = tuple(s.group for s in steps)
+        self.alternatives["isometric_joint"] = joint
+        self.values.update(joint.params)
+        amps, rec_rms = joint.extra["amplitudes_Nm"], joint.extra["record_rms"]
+        method = "pass 2: " + joint.method
+        if ramp is not None:
+            old = self.fits["recruitment"]
+            fit = FitResult("recruitment", {k: joint.params[k] for k in ("threshold_mA", "saturation_mA")},
+                            rec_rms["ramp"], "N m", method, extra={**old.extra, "peak_torque_Nm": amps["ramp"]})
+            if fit.params["saturation_mA"] >= max(old.extra["currents_mA"]) - 0.5:
+                fit.warnings.append("saturation is at the top of the ramp: the true saturation may be higher")
+            self._accept(fit, ramp)
+        if iso is not None:
+            names = [n for n in amps if n.startswith("contraction_")]
+            normalised = float(np.sqrt(np.mean([(rec_rms[n] / amps[n]) ** 2 for n in names])))
+            self._accept(FitResult("activation", {"Ta": joint.params["Ta"]}, normalised, "", method), iso)
+            tl = fit_torque_length([joint.extra["knee_rad"][n] for n in names], [amps[n] for n in names])
+            tl.method = "pass 2: " + tl.method + " of the joint fit's amplitudes"
+            self._accept(tl, iso)
+        fat = FitResult("fatigue", {k: joint.params[k] for k in ("T_f", "T_r", "mu_min")}, rec_rms["fatigue"], "N m",
+                        method, extra={**self.fits["fatigue"].extra, "peak_torque_Nm": amps["fatigue"]})
+        self._accept(fat, steps)
         if sine is not None:
             mu0 = float(self.session_fitness()[self.steps.index(sine)][sine.mask("stimulate")][0])
             self._fit_sinusoid(sine, mu0=mu0, with_fatigue=True)

@@ -12,6 +12,7 @@ changed, and the runner records it with the sample and counts it in the run's su
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass
 
 from ..errors import SafetyLimitError
@@ -75,7 +76,7 @@ class SafeStimulator:
 
     def clamp(self, channel: int, current_mA: float) -> tuple[float, str | None]:
         """Return the current the limits allow for a command, and why it changed (or ``None``)."""
-        if not (isinstance(current_mA, (int, float)) and math.isfinite(current_mA)):
+        if isinstance(current_mA, bool) or not (isinstance(current_mA, numbers.Real) and math.isfinite(current_mA)):
             raise SafetyLimitError(f"stimulation command {current_mA!r} mA on channel {channel} is not a finite number")
         reason = None
         current = float(current_mA)
@@ -84,17 +85,19 @@ class SafeStimulator:
         if current > self.limits.max_mA:
             current, reason = self.limits.max_mA, self.CEILING
         now = self._clock.now()
+        # A channel's first command rises from 0 mA over no time: it is sent as 0 (conservative).
         t_prev, i_prev = self._last.get(channel, (now, 0.0))
         rise_cap = i_prev + self.limits.slew_mA_per_s * max(now - t_prev, 0.0)
         if current > rise_cap + 1e-9:
             current, reason = rise_cap, self.SLEW
+        cap = min(self.limits.max_mA, rise_cap)
         res = self.resolution_mA
         if res > 0:
             quantised = round(current / res) * res
-            if quantised > current + 1e-9 and (reason is not None or quantised > self.limits.max_mA):
-                quantised -= res          # never round a clamped value back over its cap
-            current = max(quantised, 0.0)
-        return current, reason
+            if quantised > cap + 1e-9:
+                quantised -= res          # never round over the ceiling or the slew cap
+            current = min(max(quantised, 0.0), cap) if quantised > cap else max(quantised, 0.0)
+        return float(current), reason
 
     def set_pulses(self, channel: int, current_mA: float, pulse_width_us: float) -> float:
         """Clamp, send, and return the current in mA the device applies.

@@ -247,6 +247,9 @@ def make_sim_rig(plant_subject: Subject, config: SimRigConfig, limits: Stimulati
     realtime : bool
         Pace simulated time at wall-clock speed.
     """
+    # The rig's own ceiling and slew limit hold whatever the caller asked for.
+    limits = StimulationLimits(max_mA=min(limits.max_mA, config.ceiling_mA),
+                               slew_mA_per_s=min(limits.slew_mA_per_s, config.slew_mA_per_s))
     plant = SimPlant(plant_subject, config.substep_s, math.radians(config.fixture_speed_deg_s))
     calibration = Calibration(counts_per_rev=config.counts_per_rev, zero_counts=0, lever_m=config.lever_m)
     clock = SimClock(plant, realtime)
