@@ -160,8 +160,8 @@ def _sinusoid(p: dict, b: _Builder, ctx, dry) -> dict:
             raise InputError("the sinusoid needs the model identified so far, or current_mA: [low, high]")
         current = np.full(n, math.nan)
     else:
-        flexed, extended = (math.radians(v) for v in p["range_deg"])
-        u_low = ctx.hold_stimulation(flexed)
+        extended, flexed = (math.radians(v) for v in p["range_deg"])
+        u_low = ctx.hold_stimulation(flexed)       # least stimulation: the flexed end of the range
         u_high = ctx.hold_stimulation(extended)
         notes.update(u_low_planned=float(u_low), u_high_planned=float(u_high))
         u_low, u_high = float(np.clip(u_low, 0.0, 1.0)), float(np.clip(u_high, 0.0, 1.0))

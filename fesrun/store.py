@@ -9,14 +9,17 @@ Layout of ``<results>/<subject>/<UTC start>_<kind>.h5``::
                       description)
     /fits/<name>      attrs: scalar results; datasets: array results
 
-Crash safety. A writer thread appends the new rows of every running step and flushes the file
-every ``flush_interval_s``; nothing touches the file between flushes, so a process killed
-(SIGKILL, a crash) leaves the file as of its last flush. The file uses HDF5's default (earliest)
-format: ``libver="latest"`` and SWMR write superblock-v3 "file is open" flags that make a killed
-file refuse to open without ``h5clear``. HDF5's file lock (``flock``) keeps other processes from
-opening a file while it is being written; the OS drops it when the writer dies. A file left
-``status = "running"`` by a dead writer is marked ``"aborted"`` by :func:`mark_stale_sessions`,
-which :meth:`SessionStore.create` calls for the subject each time.
+Crash safety. A writer thread appends the new rows of every running step (one append per column)
+and flushes the file every ``flush_interval_s``; every other change is flushed at once too. HDF5
+keeps changes in memory until a flush, then writes raw data first and the superblock last, so a
+process killed (SIGKILL, a crash) between flushes leaves the file as of its last flush; only a kill
+during the few small metadata writes of a flush could tear it. Data not fsync'ed: a power cut may
+lose more. The file uses HDF5's default (earliest) format: ``libver="latest"`` and SWMR write
+superblock-v3 "file is open" flags that make a killed file refuse to open without ``h5clear``.
+HDF5's file lock (``flock``) keeps other processes from opening a file while it is being written;
+the OS drops it when the writer dies. A file left ``status = "running"`` by a dead writer is marked
+``"aborted"`` by :func:`mark_stale_sessions`, which :meth:`SessionStore.create` calls for the
+subject each time.
 
 Dict, list and None attributes are stored as JSON strings (:func:`encode_attr`) and decoded by
 the reader (:func:`decode_attr`), so a reader gets back what the writer was given.

@@ -50,8 +50,9 @@ def fit_torque_velocity(t_s, knee_rad, applied_mA, leg: LegParams, threshold_mA:
         r = residual(c3)
         return float(r @ r) if np.all(np.isfinite(r)) else np.inf
 
-    # a coarse look first: the response is not monotonic in c3 over its whole range
-    grid = np.linspace(0.0, c3_max, 5)
+    # A coarse look first: the error is sharply V-shaped in c3, and a start on the bound c3 = 0
+    # would give least squares a zero trust region.
+    grid = np.geomspace(0.02, c3_max, 12)
     start = float(grid[int(np.argmin([cost(c) for c in grid]))])
     sol = least_squares(lambda x: residual(x[0]), [start], bounds=([0.0], [c3_max]), x_scale=[0.1],
                         diff_step=[1e-4])

@@ -81,7 +81,8 @@ def activation_response(u, dt_s, Ta: float, a0: float = 0.0):
     a = np.empty_like(u)
     # Runs of equal intervals are a time-invariant first-order filter (scipy's lfilter, in C);
     # a session has one run per step, split by the gaps between steps.
-    edges = np.concatenate(([0], np.flatnonzero(np.diff(dt)) + 1, [u.size]))
+    # (sample times carry rounding noise: intervals within 1e-9 relative count as equal)
+    edges = np.concatenate(([0], np.flatnonzero(np.abs(np.diff(dt)) > 1e-9 * dt[1:]) + 1, [u.size]))
     a_k = float(a0)
     for start, stop in zip(edges[:-1], edges[1:]):
         d = float(decay[start])
