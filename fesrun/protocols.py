@@ -37,7 +37,7 @@ def _duration(name, default, help_, lo=0.0, lo_open=True, hi=3600.0, required=Fa
 # Each step kind: its keys, what it is for, and which source test it implements.
 STEP_KINDS: dict[str, dict] = {
     "threshold_ramp": {
-        "test": "Test 1 (section 2.2.2)",
+        "test": "Test 1, 2.2.2",
         "summary": "isometric current ramp: trains of rising amplitude find threshold and saturation",
         "keys": [
             Key("knee_deg", "number", default=60.0, help="locked knee angle, deg", **_KNEE),
@@ -51,7 +51,7 @@ STEP_KINDS: dict[str, dict] = {
         ],
     },
     "push_pull": {
-        "test": "Test 2 (section 2.2.3)",
+        "test": "Test 2, 2.2.3",
         "summary": "passive holds: the relaxed leg held at each angle gives passive and gravity torque",
         "keys": [
             Key("knee_deg", "numbers", default=[0.0, 2.5, 5.0, 10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0, 80.0,
@@ -62,7 +62,7 @@ STEP_KINDS: dict[str, dict] = {
         ],
     },
     "isometric": {
-        "test": "Test 3 (section 2.2.4)",
+        "test": "Test 3, 2.2.4",
         "summary": "isometric contractions at several angles: torque-length curve and activation time",
         "keys": [
             Key("knee_deg", "numbers", default=[10.0, 22.0, 35.0, 47.0, 60.0, 72.0, 85.0],
@@ -77,7 +77,7 @@ STEP_KINDS: dict[str, dict] = {
         ],
     },
     "pendulum": {
-        "test": "Test 4 (section 2.2.5)",
+        "test": "Test 4, 2.2.5",
         "summary": "pendulum drops: the leg is held near extension and let go",
         "keys": [
             Key("release_knee_deg", "number", default=5.0, help="angle the leg is let go from, deg", **_KNEE),
@@ -87,7 +87,7 @@ STEP_KINDS: dict[str, dict] = {
         ],
     },
     "sinusoid": {
-        "test": "Test 5 (section 2.2.6)",
+        "test": "Test 5, 2.2.6",
         "summary": "sinusoidal stimulation of the free leg; the response fits the torque-velocity slope",
         "keys": [
             _duration("period_s", 8.0, "period of the stimulation, s"),
@@ -100,7 +100,7 @@ STEP_KINDS: dict[str, dict] = {
         ],
     },
     "fatigue": {
-        "test": "section 3.4.1",
+        "test": "3.4.1",
         "summary": "potentiation, 3 min fatigue and recovery trains at a locked angle",
         "keys": [
             Key("knee_deg", "number", default=60.0, help="locked knee angle, deg", **_KNEE),

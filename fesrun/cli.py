@@ -1,0 +1,160 @@
+"""The ``fesrun`` command: parse, call one library function, print. No logic lives here."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+from rich.console import Console
+
+from . import __version__
+from .display import comparison_table, fits_table, format_duration, protocol_progress, summary_table
+from .errors import FesrunError
+
+app = typer.Typer(
+    help="Identify, run and compare FES knee-extension experiments -- on a rig or on the built-in simulator.\n\n"
+         "Everything runs on a simulated rig (a virtual participant) unless told otherwise, so it works "
+         "without hardware. Start with `fesrun demo`.",
+    no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False)
+protocol_app = typer.Typer(help="Check protocol files.", no_args_is_help=True)
+app.add_typer(protocol_app, name="protocol")
+
+console = Console()
+err_console = Console(stderr=True)
+
+SubjectsDir = Annotated[Path, typer.Option("--subjects", help="Folder of subject files (identified subjects are "
+                                                              "written here).")]
+ResultsDir = Annotated[Path, typer.Option("--results", help="Folder of session files (results/<SUBJECT>/*.h5).")]
+Seed = Annotated[Optional[int], typer.Option("--seed", help="Seed of the simulated sensor noise; the same seed gives "
+                                                            "the same run. Default: random (recorded in the file).")]
+Realtime = Annotated[bool, typer.Option("--realtime", help="Pace the simulator at wall-clock speed (demos, "
+                                                           "hardware-in-the-loop). Default: as fast as it can.")]
+RigFile = Annotated[Optional[Path], typer.Option("--rig", help="Rig settings YAML (sensor noise, current "
+                                                               "resolution, ceiling, slew limit...). Default: "
+                                                               "the built-in simulated rig.")]
+
+
+def _fail(exc: FesrunError) -> None:
+    err_console.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
+    raise typer.Exit(exc.exit_code) from None
+
+
+def _report_identify(outcome, compare_with_plant: bool = False) -> None:
+    from .validation import compare
+    for path in outcome.stale_marked:
+        console.print(f"[yellow]note:[/] an earlier session that did not finish was marked aborted: {path}")
+    console.print(fits_table(outcome.fits, outcome.alternatives))
+    for fit in outcome.fits.values():
+        for warning in fit.warnings:
+            console.print(f"[yellow]warning ({fit.group}):[/] {warning}")
+    shaped = {k: v for k, v in outcome.clamp_counts.items() if v}
+    if shaped:
+        console.print("stimulation clamp changed " + ", ".join(f"{v} command(s) ({k})" for k, v in shaped.items())
+                      + " -- see the 'clamp' column of the results file")
+    if compare_with_plant:
+        console.print(comparison_table(compare(outcome.subject, outcome.plant)))
+    console.print(f"subject file: [bold]{outcome.subject_path}[/]")
+    console.print(f"session file: [bold]{outcome.results_path}[/]")
+
+
+def _identify(subject: str, protocol: Path | None, plant: Path | None, seed, realtime: bool, subjects: Path,
+              results: Path, rig: Path | None, compare_with_plant: bool = False) -> None:
+    from .plans import summarize
+    from .session import prepare_identify, run_identify
+    try:
+        prepared = prepare_identify(subject, protocol, plant, seed, subjects, results, rig)
+        summary = summarize(prepared.protocol)
+        console.print(f"identify [bold]{subject}[/] with protocol {prepared.protocol.path} "
+                      f"({format_duration(summary.duration_s)}) on the simulated rig, virtual participant "
+                      f"{prepared.plant.id} ({prepared.plant_path}), seed {prepared.seed}")
+        with protocol_progress(console, summary.duration_s) as progress:
+            outcome = run_identify(prepared, realtime=realtime, progress=progress)
+    except FesrunError as exc:
+        _fail(exc)
+    _report_identify(outcome, compare_with_plant)
+
+
+@app.command()
+def identify(
+    subject: Annotated[str, typer.Argument(help="Subject id, e.g. P1. Its fitted parameters go to "
+                                               "SUBJECTS/<SUBJECT>.yaml.")],
+    protocol: Annotated[Optional[Path], typer.Option(help="Identification protocol YAML. Default: the built-in "
+                                                          "protocols/identify.yaml (all tests of the source).")] = None,
+    plant: Annotated[Optional[Path], typer.Option(help="Plant file of the virtual participant to simulate (same "
+                                                       "format as a subject file). Default: the virtual participant "
+                                                       "named SUBJECT (subjects/virtual/).")] = None,
+    seed: Seed = None,
+    realtime: Realtime = False,
+    subjects: SubjectsDir = Path("subjects"),
+    results: ResultsDir = Path("results"),
+    rig: RigFile = None,
+) -> None:
+    """Run the identification protocol and fit every model parameter.
+
+    Runs each step (threshold/saturation ramp, push/pull holds, isometric contractions, pendulum
+    drops, sinusoidal stimulation, fatigue protocol), streams every sample to
+    RESULTS/<SUBJECT>/<time>_identify.h5, fits each parameter group, prints the fitted values with
+    their fit RMS, and writes SUBJECTS/<SUBJECT>.yaml (an earlier version is kept under
+    SUBJECTS/history/). Ctrl-C stops stimulation at once and keeps the data.
+
+    Exit codes: 0 done, 1 the run stopped (data kept), 2 bad input (nothing stimulated).
+    """
+    _identify(subject, protocol, plant, seed, realtime, subjects, results, rig)
+
+
+@app.command()
+def demo(
+    subjects: SubjectsDir = Path("subjects"),
+    results: ResultsDir = Path("results"),
+    seed: Seed = 1,
+    realtime: Realtime = False,
+) -> None:
+    """Run a short simulated session end to end on the built-in participant P1.
+
+    Identifies subject DEMO from virtual participant P1 with the short protocol protocols/demo.yaml,
+    prints the fitted parameters and how close they are to P1's true values, and writes
+    SUBJECTS/DEMO.yaml and RESULTS/DEMO/*.h5.
+    """
+    from .protocols import builtin_protocol
+    from .subjects import find_virtual_subject
+    _identify("DEMO", builtin_protocol("demo"), find_virtual_subject("P1"), seed, realtime, subjects, results, None,
+              compare_with_plant=True)
+
+
+@protocol_app.command("check")
+def protocol_check(
+    file: Annotated[Path, typer.Argument(help="Protocol YAML file to check.")],
+) -> None:
+    """Validate a protocol and print its dry run (steps, duration, peak current); nothing runs.
+
+    Every problem is reported as FILE:LINE: message, with exit code 2.
+    """
+    from .plans import summarize
+    from .protocols import load_protocol
+    try:
+        protocol = load_protocol(file)
+        summary = summarize(protocol)
+    except FesrunError as exc:
+        _fail(exc)
+    console.print(f"[green]ok[/]: {file} -- protocol '{protocol.name}', {len(protocol.steps)} steps, "
+                  f"{protocol.sample_rate_Hz:g} Hz")
+    console.print(summary_table(summary))
+    console.print(f"total duration {format_duration(summary.duration_s)}; peak current {summary.peak_text}")
+
+
+def _version(value: bool) -> None:
+    if value:
+        console.print(f"fesrun {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _main(version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True,
+                                                help="Print the version and exit.")] = False) -> None:
+    pass
+
+
+def main() -> None:
+    """Entry point of the ``fesrun`` console script."""
+    app()

@@ -1,0 +1,104 @@
+"""How results look in a terminal: rich tables and the progress bar. No computation here."""
+
+from __future__ import annotations
+
+from contextlib import contextmanager
+
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.table import Table
+
+from .identify.result import FitResult
+from .plans import ProtocolSummary
+from .validation import Comparison
+
+_PARAM_UNITS = {
+    "threshold_mA": "mA", "saturation_mA": "mA", "mgl": "N m", "d1": "N m", "phi0": "rad", "d3": "N m",
+    "d4": "1/rad", "d5": "N m", "d6": "1/rad", "c0": "N m", "c1": "N m/rad", "c2": "N m/rad^2", "Ta": "s",
+    "alpha": "1/(kg m^2)", "d2": "N m s/rad", "c3": "s/rad", "T_f": "s", "T_r": "s", "mu_min": "",
+}
+GROUP_TITLES = {
+    "recruitment": "T1 recruitment", "passive": "T2 passive+gravity", "torque_length": "T3 torque-length",
+    "activation": "T3 activation", "pendulum": "T4 pendulum", "torque_velocity": "T5 torque-velocity",
+    "fatigue": "fatigue 3.4.1",
+}
+
+
+def fits_table(fits: dict[str, FitResult], alternatives: dict[str, FitResult] | None = None) -> Table:
+    """Return the table of fitted values with their fit RMS."""
+    table = Table(title="Identified parameters", title_justify="left")
+    for name, justify in (("group", "left"), ("parameter", "left"), ("value", "right"), ("unit", "left"),
+                          ("fit RMS", "right")):
+        table.add_column(name, justify=justify)
+    for group, fit in fits.items():
+        first = True
+        for name, value in fit.params.items():
+            table.add_row(GROUP_TITLES.get(group, group) if first else "", name, f"{value:.4g}",
+                          _PARAM_UNITS.get(name, ""), f"{fit.rms:.3g} {fit.rms_unit}".strip() if first else "")
+            first = False
+        if group == "recruitment":
+            for rule in ("threshold_rule_mA", "saturation_rule_mA"):
+                value = fit.extra.get(rule)
+                table.add_row("", rule, "-" if value is None else f"{value:.4g}", "mA", "3σ / 1 % rule")
+    split = (alternatives or {}).get("fatigue")
+    if split is not None:
+        for name, value in split.params.items():
+            table.add_row("split fits (biased)" if name == "T_f" else "", name, f"{value:.4g}",
+                          _PARAM_UNITS.get(name, ""), "source's method" if name == "T_f" else "")
+    return table
+
+
+def comparison_table(c: Comparison) -> Table:
+    """Return the identified-vs-true table of a simulated session."""
+    table = Table(title="Identified vs. the virtual participant's true values", title_justify="left")
+    for name, justify in (("parameter", "left"), ("identified", "right"), ("true", "right"), ("error", "right")):
+        table.add_column(name, justify=justify)
+    for _, name, unit, ident, true in c.rows:
+        err = f"{100 * abs(ident - true) / abs(true):.2f} %" if abs(true) > 1e-6 else f"{abs(ident - true):.2g}"
+        table.add_row(f"{name} ({unit})" if unit else name, f"{ident:.4g}", f"{true:.4g}", err)
+    table.add_row("torque-length, 0-90°", "", "", f"{100 * c.torque_length_error:.2f} % of peak")
+    table.add_row("passive + gravity, 5-75°", "", "", f"{c.static_torque_error_Nm:.3f} N m")
+    table.add_row("pendulum prediction", "", "", f"{c.pendulum_rms_deg:.3f}° RMS")
+    table.add_row("sinusoid prediction", "", "", f"{c.sinusoid_rms_deg:.3f}° RMS")
+    return table
+
+
+def summary_table(summary: ProtocolSummary) -> Table:
+    """Return the dry-run table of ``fesrun protocol check``."""
+    table = Table(title="Protocol steps", title_justify="left")
+    for name, justify in (("#", "right"), ("step", "left"), ("source", "left"), ("duration", "right"),
+                          ("peak current", "left")):
+        table.add_column(name, justify=justify)
+    for s in summary.steps:
+        label = s.name if s.name == s.kind else f"{s.name} ({s.kind})"
+        table.add_row(str(s.index + 1), label, s.test, _duration(s.duration_s), s.peak)
+    return table
+
+
+def _duration(seconds: float) -> str:
+    minutes, sec = divmod(seconds, 60.0)
+    return f"{int(minutes)} min {sec:04.1f} s" if minutes else f"{sec:.1f} s"
+
+
+format_duration = _duration
+
+
+@contextmanager
+def protocol_progress(console: Console, total_s: float):
+    """Yield a ``progress(step, done_s, step_total_s)`` callback drawing one bar with an ETA."""
+    bar = Progress(TextColumn("{task.description:<20}"), BarColumn(bar_width=20), TextColumn("{task.fields[clock]}"),
+                   TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(), console=console, transient=False)
+    state = {"offset": 0.0, "step": None, "last_total": 0.0}
+    with bar:
+        task = bar.add_task("starting", total=total_s, clock="")
+
+        def progress(step, done_s: float, step_total_s: float) -> None:
+            if state["step"] is not step:
+                if state["step"] is not None:
+                    state["offset"] += state["last_total"]
+                state["step"], state["last_total"] = step, step_total_s
+            protocol_s = state["offset"] + done_s
+            bar.update(task, completed=protocol_s, description=f"{step.index + 1}. {step.name}",
+                       clock=f"{_duration(protocol_s)} / {_duration(total_s)}")
+
+        yield progress
