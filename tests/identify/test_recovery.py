@@ -1,0 +1,122 @@
+"""End-to-end identification on the simulator: the fitted model must recover the plant.
+
+The plant is a virtual participant (the source's tables) or one drawn at random around it; the
+rig adds realistic noise (0.5 N load cell, 4096-count encoder, 1 mA current steps). Tolerances
+are the issue's: T_a, T_f, T_r, mu_min within 5 %; alpha within 10 %; threshold and saturation
+within 1 mA; torque-length within 3 % of the peak over 0-90 deg; the relaxed leg's static torque
+within 0.5 N m over 5-75 deg; predicted pendulum and sinusoid responses within 2 deg RMS.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from fesrun.models import FatigueParams
+from fesrun.models.knee import torque_length
+from fesrun.protocols import builtin_protocol
+from fesrun.session import prepare_identify, run_identify
+from fesrun.subjects import Stimulation, find_virtual_subject, load_subject, save_subject
+from fesrun.validation import compare
+
+VIRTUAL = ["P1", "P2", "P3", "SCI1"]
+
+
+def identify(plant_path, protocol, tmp_path, seed):
+    prepared = prepare_identify("S", protocol_path=protocol, plant_path=plant_path, seed=seed,
+                                subjects_dir=tmp_path / "subjects", results_dir=tmp_path / "results")
+    return run_identify(prepared)
+
+
+def check_recovery(identified, plant):
+    c = compare(identified, plant)
+    failures = []
+
+    def rel(name, tol):
+        err = c.relative_error(name)
+        if not err <= tol:
+            failures.append(f"{name}: relative error {err:.3%} > {tol:.0%}")
+
+    for name in ("Ta", "T_f", "T_r"):
+        rel(name, 0.05)
+    rel("alpha", 0.10)
+    mu_true, mu_fit = plant.fatigue.mu_min, identified.fatigue.mu_min
+    if not abs(mu_fit - mu_true) <= max(0.05 * mu_true, 0.005):
+        failures.append(f"mu_min: {mu_fit:.4g} vs {mu_true:.4g}")
+    for name in ("threshold_mA", "saturation_mA"):
+        fitted, true = getattr(identified.stimulation, name), getattr(plant.stimulation, name)
+        if not abs(fitted - true) <= 1.0:
+            failures.append(f"{name}: {fitted:.2f} vs {true:.2f} mA")
+    # the torque-length check, written out here rather than trusting compare() alone
+    phi = np.radians(np.linspace(0.0, 90.0, 91))
+    tl_err = np.max(np.abs(torque_length(phi, identified.knee) - torque_length(phi, plant.knee)))
+    if not tl_err <= 0.03 * np.max(torque_length(phi, plant.knee)):
+        failures.append(f"torque-length error {tl_err:.2f} N m")
+    if not c.static_torque_error_Nm <= 0.5:
+        failures.append(f"static torque error {c.static_torque_error_Nm:.3f} N m")
+    if not c.pendulum_rms_deg <= 2.0:
+        failures.append(f"pendulum prediction {c.pendulum_rms_deg:.2f} deg RMS")
+    if not c.sinusoid_rms_deg <= 2.0:
+        failures.append(f"sinusoid prediction {c.sinusoid_rms_deg:.2f} deg RMS")
+    assert not failures, "; ".join(failures)
+    return c
+
+
+@pytest.mark.parametrize("name", VIRTUAL)
+def test_virtual_participants_are_recovered_with_the_builtin_protocol(name, tmp_path):
+    plant_path = find_virtual_subject(name)
+    outcome = identify(plant_path, builtin_protocol("identify"), tmp_path, seed=11)
+    check_recovery(outcome.subject, load_subject(plant_path))
+    assert outcome.subject_path.is_file()
+    written = load_subject(outcome.subject_path)          # the file round-trips
+    assert written.knee == outcome.subject.knee
+
+
+def perturbed(plant, rng):
+    """Draw a participant around ``plant``: every fitted value scaled by 0.85-1.15 (recruitment shifted)."""
+    k = plant.knee
+    scale = lambda: float(rng.uniform(0.85, 1.15))  # noqa: E731
+    shape = lambda: float(rng.uniform(0.95, 1.05))  # noqa: E731
+    strength = scale()    # one factor for the torque-length curve, so that it keeps its shape
+    knee = replace(k, alpha=k.alpha * scale(), beta=k.beta * scale(), d1=k.d1 * scale(), d2=k.d2 * scale(),
+                   c0=k.c0 * strength * shape(), c1=k.c1 * strength * shape(), c2=k.c2 * strength * shape(),
+                   c3=k.c3 * scale())
+    s = plant.stimulation
+    threshold = float(np.clip(s.threshold_mA + rng.uniform(-3.0, 3.0), 21.0, 42.0))
+    # keep saturation below the ramp's last amplitude (80 mA), so the plateau is seen
+    saturation = float(np.clip(s.saturation_mA + rng.uniform(-6.0, 2.0), threshold + 25.0, 78.0))
+    f = plant.fatigue
+    fatigue = FatigueParams(T_f=f.T_f * scale(), T_r=f.T_r * scale(), mu_min=float(np.clip(f.mu_min * scale(), 0, 0.9)))
+    drawn = replace(plant, id=f"{plant.id}-random", knee=knee, Ta=plant.Ta * scale(), fatigue=fatigue,
+                    stimulation=Stimulation(threshold_mA=threshold, saturation_mA=saturation,
+                                            frequency_Hz=s.frequency_Hz, pulse_width_us=s.pulse_width_us,
+                                            max_mA=s.max_mA))
+    phi = np.radians(np.linspace(0.0, 85.0, 50))     # (Table 2.1's P1 itself goes negative near 90 deg)
+    assert np.all(torque_length(phi, drawn.knee) > 0), "drew a participant with negative muscle torque"
+    return drawn
+
+
+@pytest.mark.parametrize("name, seed", [("P1", 101), ("P2", 102), ("P3", 103), ("SCI1", 104), ("P1", 105),
+                                        ("SCI1", 106)])
+def test_random_participants_are_recovered_with_the_short_protocol(name, seed, tmp_path):
+    rng = np.random.default_rng(seed)
+    plant = perturbed(load_subject(find_virtual_subject(name)), rng)
+    plant_path = save_subject(plant, tmp_path / "plant.yaml")
+    outcome = identify(plant_path, builtin_protocol("demo"), tmp_path, seed=seed)
+    check_recovery(outcome.subject, plant)
+
+
+def test_split_fatigue_fits_are_biased_and_the_ode_fit_is_not(tmp_path):
+    """ERRATA 'Fatigue identification': the source's split fits misestimate T_f and T_r."""
+    plant_path = find_virtual_subject("P1")
+    outcome = identify(plant_path, builtin_protocol("demo"), tmp_path, seed=5)
+    true = load_subject(plant_path).fatigue
+    split = outcome.alternatives["fatigue"].params
+    ode = outcome.subject.fatigue
+    assert abs(ode.T_f - true.T_f) / true.T_f < 0.05 and abs(ode.T_r - true.T_r) / true.T_r < 0.05
+    # the split fits assume mu = 1 at the fatigue phase and no fatigue during recovery: both wrong
+    assert abs(split["mu_min"] - true.mu_min) > 0.05
+    assert abs(split["T_f"] - true.T_f) / true.T_f > 0.05 or abs(split["T_r"] - true.T_r) / true.T_r > 0.05
