@@ -23,7 +23,7 @@ def swings(t_s, knee_rad, segment, phase, phase_names) -> list[tuple[np.ndarray,
     return out
 
 
-def fit_pendulum(drops: list[tuple[np.ndarray, np.ndarray]], passive: dict, max_step_s: float = 2.5e-3) -> FitResult:
+def fit_pendulum(drops: list[tuple[np.ndarray, np.ndarray]], passive: dict, max_step_s: float = 5e-3) -> FitResult:
     r"""Fit :math:`\alpha = 1/J` and the damping :math:`d_2` to free pendulum swings.
 
     Each swing is simulated from its measured release angle at rest, with the passive and gravity
