@@ -83,8 +83,8 @@ class Runner:
         for k in range(plan.n):
             t = t0 + k * dt
             lock = locks[k]
-            if lock != self._lock_rad and not (lock != lock and self._lock_rad != self._lock_rad):
-                if lock != lock:            # NaN: free
+            if not _same_lock(lock, self._lock_rad):
+                if math.isnan(lock):
                     fixture.release()
                 else:
                     fixture.lock(lock)
@@ -113,6 +113,11 @@ class Runner:
         if self.progress is not None:
             self.progress(step, duration, duration)
         return record
+
+
+def _same_lock(a: float, b: float) -> bool:
+    """True when two lock angles (rad, NaN = free) ask for the same fixture state."""
+    return a == b or (math.isnan(a) and math.isnan(b))
 
 
 @contextmanager

@@ -7,10 +7,9 @@ is then marked ``aborted`` and keeps every sample.
 
 from __future__ import annotations
 
-import math
 import re
 import secrets
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -178,14 +177,11 @@ def run_identify(prepared: PreparedSession, realtime: bool = False, progress: Pr
         store.write_fit(group, fit.as_record())
     for group, fit in ident.alternatives.items():
         store.write_fit(f"alternative_{group}", fit.as_record())
-    stimulation = p.existing.stimulation if p.existing is not None else Stimulation(
-        frequency_Hz=stim_settings["frequency_Hz"], pulse_width_us=stim_settings["pulse_width_us"],
-        max_mA=p.plant.stimulation.max_mA)
-    stimulation = Stimulation(threshold_mA=stimulation.threshold_mA, saturation_mA=stimulation.saturation_mA,
-                              frequency_Hz=stim_settings["frequency_Hz"],
-                              pulse_width_us=stim_settings["pulse_width_us"], max_mA=stimulation.max_mA,
-                              threshold_rule_mA=stimulation.threshold_rule_mA,
-                              saturation_rule_mA=stimulation.saturation_rule_mA)
+    # The pulse train the parameters belong to (section 2.2.1: they hold only for it), and the
+    # participant's own current limit.
+    previous = p.existing.stimulation if p.existing is not None else Stimulation(max_mA=p.plant.stimulation.max_mA)
+    stimulation = replace(previous, frequency_Hz=stim_settings["frequency_Hz"],
+                          pulse_width_us=stim_settings["pulse_width_us"])
     subject = ident.subject(p.subject_id, stimulation, _provenance(store.path, protocol, ident.fits))
     store.set_attrs(identified_subject=subject_text(subject), clamp_counts=rig.stimulator.clamp_counts)
     protocol_time = rig.clock.now()

@@ -296,8 +296,7 @@ class Identification:
                                                c.knee_rad))
         _, _, idx, active = self._fatigue_inputs(fatigue_step)
         settle_end = np.flatnonzero(fatigue_step.mask("settle"))[-1]
-        keep = np.arange(fatigue_step.t_s.size) > settle_end - int(0.5 * fatigue_step.t_s.size / max(
-            fatigue_step.t_s[-1] - fatigue_step.t_s[0], 1e-9))
+        keep = fatigue_step.t_s >= fatigue_step.t_s[settle_end] - 0.5     # from the last 0.5 s of baseline
         records.append(IsometricRecord("fatigue", idx[keep], active[keep],
                                        float(np.mean(fatigue_step.knee_rad[keep]))))
         return records
