@@ -1,0 +1,88 @@
+"""A whole identification session: provenance, repeatability, nothing lost."""
+
+from __future__ import annotations
+
+import hashlib
+
+import numpy as np
+import pytest
+
+from fesrun.session import prepare_identify, run_identify
+from fesrun.store import open_session
+from fesrun.subjects import find_virtual_subject, load_subject
+
+TINY = """\
+name: tiny
+sample_rate_Hz: 100
+steps:
+  - threshold_ramp: {knee_deg: 60, first_mA: 20, last_mA: 80, count: 8, train_s: 1.5, rest_s: 1}
+  - push_pull: {knee_deg: [0, 5, 20, 40, 60, 80, 95], settle_s: 1.5, hold_s: 1}
+"""
+
+
+@pytest.fixture
+def tiny_protocol(tmp_path):
+    path = tmp_path / "tiny.yaml"
+    path.write_text(TINY)
+    return path
+
+
+def run(tmp_path, protocol, seed, subject="P1"):
+    prepared = prepare_identify(subject, protocol_path=protocol, seed=seed, subjects_dir=tmp_path / "subjects",
+                                results_dir=tmp_path / "results")
+    return run_identify(prepared)
+
+
+def forces(path):
+    return np.concatenate([s.columns["force_N"] for s in open_session(path).steps.values()])
+
+
+def test_the_same_seed_gives_the_same_session_and_another_seed_does_not(tmp_path, tiny_protocol):
+    a = run(tmp_path / "a", tiny_protocol, seed=7)
+    b = run(tmp_path / "b", tiny_protocol, seed=7)
+    c = run(tmp_path / "c", tiny_protocol, seed=8)
+    assert np.array_equal(forces(a.results_path), forces(b.results_path))
+    assert not np.array_equal(forces(a.results_path), forces(c.results_path))
+    assert a.subject.stimulation == b.subject.stimulation
+
+
+def test_session_file_and_subject_file_say_where_everything_came_from(tmp_path, tiny_protocol):
+    outcome = run(tmp_path, tiny_protocol, seed=3)
+    session = open_session(outcome.results_path)
+    attrs = session.attrs
+    assert attrs["status"] == "complete" and attrs["end_time"]
+    assert attrs["protocol_text"] == TINY
+    assert attrs["protocol_sha256"] == hashlib.sha256(TINY.encode()).hexdigest()
+    assert attrs["seed"] == 3 and "P1" in attrs["plant"]
+    assert list(session.steps) == ["01_threshold_ramp", "02_push_pull"]
+    ramp = session.steps["01_threshold_ramp"]
+    assert ramp.attrs["status"] == "complete" and ramp.columns["t_s"].size == 300 + 8 * 250
+    assert {"recruitment", "passive"} <= set(session.fits)
+    written = load_subject(outcome.subject_path, require_model=False)
+    fits = written.identification["fits"]
+    assert fits["recruitment"]["steps"] == ["01_threshold_ramp"] and fits["recruitment"]["rms_unit"] == "N m"
+    assert written.identification["results"] == str(outcome.results_path)
+    assert written.stimulation.threshold_rule_mA is not None
+
+
+def test_a_new_identification_keeps_the_previous_subject_file(tmp_path, tiny_protocol):
+    first = run(tmp_path, tiny_protocol, seed=1)
+    before = first.subject_path.read_text()
+    run(tmp_path, tiny_protocol, seed=2)
+    kept = list((tmp_path / "subjects" / "history" / "P1").glob("*.yaml"))
+    assert len(kept) == 1 and kept[0].read_text() == before
+
+
+def test_an_existing_subject_file_supplies_what_the_protocol_does_not_identify(tmp_path):
+    """A fatigue-only session on a participant identified before: saturation comes from the file."""
+    protocol = tmp_path / "fatigue.yaml"
+    protocol.write_text("name: fatigue only\nsteps:\n  - fatigue: {potentiation_trains: 2, fatigue_s: 30, "
+                        "recovery_trains: 3}\n")
+    subjects = tmp_path / "subjects"
+    subjects.mkdir()
+    (subjects / "P1.yaml").write_text(find_virtual_subject("P1").read_text())
+    outcome = run(tmp_path, protocol, seed=4)
+    session = open_session(outcome.results_path)
+    applied = session.steps["01_fatigue"].columns["applied_mA"]
+    assert applied.max() == pytest.approx(77.0)          # 76.8 mA on a 1 mA grid
+    assert "fatigue" in session.fits
