@@ -7,6 +7,7 @@ from typing import Annotated, Optional
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 
 from . import __version__
 from .display import comparison_table, fits_table, format_duration, protocol_progress, summary_table
@@ -26,7 +27,7 @@ err_console = Console(stderr=True)
 SubjectsDir = Annotated[Path, typer.Option("--subjects", help="Folder of subject files (identified subjects are "
                                                               "written here).")]
 ResultsDir = Annotated[Path, typer.Option("--results", help="Folder of session files (results/<SUBJECT>/*.h5).")]
-Seed = Annotated[Optional[int], typer.Option("--seed", help="Seed of the simulated sensor noise; the same seed gives "
+Seed = Annotated[Optional[int], typer.Option("--seed", min=0, max=2**63 - 1, help="Seed of the simulated sensor noise; the same seed gives "
                                                             "the same run. Default: random (recorded in the file).")]
 Realtime = Annotated[bool, typer.Option("--realtime", help="Pace the simulator at wall-clock speed (demos, "
                                                            "hardware-in-the-loop). Default: as fast as it can.")]
@@ -36,26 +37,26 @@ RigFile = Annotated[Optional[Path], typer.Option("--rig", help="Rig settings YAM
 
 
 def _fail(exc: FesrunError) -> None:
-    err_console.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
+    err_console.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False, soft_wrap=True)
     raise typer.Exit(exc.exit_code) from None
 
 
 def _report_identify(outcome, compare_with_plant: bool = False) -> None:
     from .validation import compare
     for path in outcome.stale_marked:
-        console.print(f"[yellow]note:[/] an earlier session that did not finish was marked aborted: {path}")
+        console.print(f"[yellow]note:[/] an earlier session that did not finish was marked aborted: {escape(str(path))}")
     console.print(fits_table(outcome.fits, outcome.alternatives))
     for fit in outcome.fits.values():
         for warning in fit.warnings:
-            console.print(f"[yellow]warning ({fit.group}):[/] {warning}")
+            console.print(f"[yellow]warning ({fit.group}):[/] {escape(warning)}")
     shaped = {k: v for k, v in outcome.clamp_counts.items() if v}
     if shaped:
         console.print("stimulation clamp changed " + ", ".join(f"{v} command(s) ({k})" for k, v in shaped.items())
                       + " -- see the 'clamp' column of the results file")
     if compare_with_plant:
         console.print(comparison_table(compare(outcome.subject, outcome.plant)))
-    console.print(f"subject file: [bold]{outcome.subject_path}[/]")
-    console.print(f"session file: [bold]{outcome.results_path}[/]")
+    console.print(f"subject file: [bold]{escape(str(outcome.subject_path))}[/]")
+    console.print(f"session file: [bold]{escape(str(outcome.results_path))}[/]")
 
 
 def _identify(subject: str, protocol: Path | None, plant: Path | None, seed, realtime: bool, subjects: Path,
@@ -65,9 +66,9 @@ def _identify(subject: str, protocol: Path | None, plant: Path | None, seed, rea
     try:
         prepared = prepare_identify(subject, protocol, plant, seed, subjects, results, rig)
         summary = summarize(prepared.protocol)
-        console.print(f"identify [bold]{subject}[/] with protocol {prepared.protocol.path} "
-                      f"({format_duration(summary.duration_s)}) on the simulated rig, virtual participant "
-                      f"{prepared.plant.id} ({prepared.plant_path}), seed {prepared.seed}")
+        console.print(escape(f"identify {subject} with protocol {prepared.protocol.path} "
+                             f"({format_duration(summary.duration_s)}) on the simulated rig, virtual participant "
+                             f"{prepared.plant.id} ({prepared.plant_path}), seed {prepared.seed}"))
         with protocol_progress(console, summary.duration_s) as progress:
             outcome = run_identify(prepared, realtime=realtime, progress=progress)
     except FesrunError as exc:
@@ -137,10 +138,10 @@ def protocol_check(
         summary = summarize(protocol)
     except FesrunError as exc:
         _fail(exc)
-    console.print(f"[green]ok[/]: {file} -- protocol '{protocol.name}', {len(protocol.steps)} steps, "
-                  f"{protocol.sample_rate_Hz:g} Hz")
+    console.print("[green]ok[/]: " + escape(f"{file} -- protocol '{protocol.name}', {len(protocol.steps)} steps, "
+                                            f"{protocol.sample_rate_Hz:g} Hz"))
     console.print(summary_table(summary))
-    console.print(f"total duration {format_duration(summary.duration_s)}; peak current {summary.peak_text}")
+    console.print(escape(f"total duration {format_duration(summary.duration_s)}; peak current {summary.peak_text}"))
 
 
 def _version(value: bool) -> None:

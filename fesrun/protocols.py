@@ -47,7 +47,8 @@ STEP_KINDS: dict[str, dict] = {
             _duration("train_s", 2.0, "length of each train, s"),
             _duration("rest_s", 2.0, "rest after each train, s"),
             _duration("average_last_s", 1.0, "torque is averaged over the train's last seconds, s"),
-            _duration("lead_s", 3.0, "rest before the first train (arm moves, noise is measured), s"),
+            _duration("lead_s", 3.0, "rest before the first train (arm moves, noise is measured), s", lo=2.0,
+                      lo_open=False),
         ],
     },
     "push_pull": {
@@ -56,7 +57,7 @@ STEP_KINDS: dict[str, dict] = {
         "keys": [
             Key("knee_deg", "numbers", default=[0.0, 2.5, 5.0, 10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0, 80.0,
                                                 85.0, 90.0, 95.0],
-                help="hold angles, deg", min_items=4, **_KNEE),
+                help="hold angles, deg (at least 5: the fit has 7 parameters)", min_items=5, **_KNEE),
             _duration("settle_s", 1.5, "time to move to each angle and settle, s"),
             _duration("hold_s", 3.0, "averaged hold at each angle, s"),
         ],
@@ -284,11 +285,12 @@ def load_protocol(path: str | Path, known: set[str] | None = None, text: str | N
     stim = check_mapping(doc, ("stimulation",), top["stimulation"] or {}, STIMULATION_KEYS)
     raw_steps = top["steps"]
     steps = [_check_step(doc, i, item, rate, stim["max_mA"]) for i, item in enumerate(raw_steps)]
-    names = [s.name for s in steps]
+    seen: dict[str, int] = {}
     for s in steps:
-        if names.count(s.name) > 1:
-            doc.fail(("steps", s.index), f"steps[{s.index}]: the name {s.name!r} is used by more than one step; "
-                                         f"give each a distinct name")
+        if s.name in seen:
+            doc.fail(("steps", s.index), f"steps[{s.index}]: the name {s.name!r} is already used by "
+                                         f"steps[{seen[s.name]}]; give each step a distinct name")
+        seen[s.name] = s.index
     _check_dependencies(doc, steps, known or set())
     return Protocol(path=str(path), name=top["name"], description=top["description"], sample_rate_Hz=rate,
                     stimulation=stim, steps=tuple(steps), text=doc_text(doc, text))

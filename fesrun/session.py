@@ -73,6 +73,11 @@ def prepare_identify(subject_id: str, protocol_path: str | Path | None = None, p
     """Validate everything an identification needs; raise :class:`InputError` (exit 2) on any problem."""
     check_subject_id(subject_id)
     subjects_dir, results_dir = Path(subjects_dir), Path(results_dir)
+    for option, folder in (("--subjects", subjects_dir), ("--results", results_dir)):
+        if folder.exists() and not folder.is_dir():
+            raise InputError(f"{option} {folder} is a file, not a folder")
+    if seed is not None and not 0 <= seed < 2**63:
+        raise InputError(f"--seed {seed} must be between 0 and 2**63 - 1")
     subject_file = subjects_dir / f"{subject_id}.yaml"
     existing = load_subject(subject_file, require_model=False) if subject_file.is_file() else None
     if existing is not None and existing.id != subject_id:
@@ -144,9 +149,9 @@ def run_identify(prepared: PreparedSession, realtime: bool = False, progress: Pr
         "plant": subject_text(p.plant), "seed": p.seed, "realtime": realtime,
         "limits": {"max_mA": p.limits.max_mA, "slew_mA_per_s": p.limits.slew_mA_per_s},
     }
-    store = SessionStore.create(p.results_dir, p.subject_id, "identify", attrs)
     rig = make_sim_rig(p.plant, p.rig_config, p.limits, p.seed, realtime)
     check_rig(rig)
+    store = SessionStore.create(p.results_dir, p.subject_id, "identify", attrs)
     stim_settings = protocol.stimulation
     runner = Runner(rig, store, stim_settings["channel"], stim_settings["pulse_width_us"], protocol.sample_rate_Hz,
                     progress=progress)
