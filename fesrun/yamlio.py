@@ -92,7 +92,7 @@ def load_document(path: str | Path, error_type: type = InputFileError, text: str
         raise error_type(path, line, f"YAML syntax error: {exc.problem or exc.context}") from None
     except yaml.YAMLError as exc:
         raise error_type(path, None, f"YAML syntax error: {exc}") from None
-    if node is None:
+    if node is None or (isinstance(node, yaml.ScalarNode) and node.tag.endswith(":null") and not node.value):
         raise error_type(path, 1, "the file is empty")
     if not isinstance(node, yaml.MappingNode):
         raise error_type(path, node.start_mark.line + 1, "the file must be a mapping of names to values")

@@ -13,6 +13,7 @@ import time
 
 import numpy as np
 
+from ..errors import DeviceError
 from ..models import LegParams, normalized_stimulation, shank_angle
 from ..models.knee import SCALAR, anatomical_angle, load_cell_torque
 from ..models.leg import rk4_step, rk4_step_muscle, scalar_rhs
@@ -131,8 +132,12 @@ class SimPlant:
             self._apply_arm(t_s)
         else:
             x, f = self.x, self._rhs
-            for _ in range(m):
-                x = rk4_step(f, x, u, h)
+            try:
+                for _ in range(m):
+                    x = rk4_step(f, x, u, h)
+            except (OverflowError, ValueError) as exc:
+                raise DeviceError(f"the simulated leg diverged at t = {self.t:.3f} s ({exc}): the plant's "
+                                  f"parameters don't give a stable leg here") from None
             self.x = x
             self.t = t_s
 
