@@ -76,7 +76,13 @@ def _identify(subject: str, protocol: Path | None, plant: Path | None, seed, rea
     _report_identify(outcome, compare_with_plant)
 
 
-@app.command()
+@app.command(help=(
+    "Run the identification protocol and fit every model parameter.\n\n"
+    "Runs each step (threshold/saturation ramp, push/pull holds, isometric contractions, pendulum drops, "
+    "sinusoidal stimulation, fatigue protocol), streams every sample to RESULTS/SUBJECT/<time>_identify.h5, "
+    "fits each parameter group, prints the fitted values with their fit RMS, and writes SUBJECTS/SUBJECT.yaml "
+    "(an earlier version is kept under SUBJECTS/history/). Ctrl-C stops stimulation at once and keeps the data.\n\n"
+    "Exit codes: 0 done, 1 the run stopped (data kept), 2 bad input (nothing stimulated)."))
 def identify(
     subject: Annotated[str, typer.Argument(help="Subject id, e.g. P1. Its fitted parameters go to "
                                                "SUBJECTS/<SUBJECT>.yaml.")],
@@ -91,46 +97,35 @@ def identify(
     results: ResultsDir = Path("results"),
     rig: RigFile = None,
 ) -> None:
-    """Run the identification protocol and fit every model parameter.
-
-    Runs each step (threshold/saturation ramp, push/pull holds, isometric contractions, pendulum
-    drops, sinusoidal stimulation, fatigue protocol), streams every sample to
-    RESULTS/<SUBJECT>/<time>_identify.h5, fits each parameter group, prints the fitted values with
-    their fit RMS, and writes SUBJECTS/<SUBJECT>.yaml (an earlier version is kept under
-    SUBJECTS/history/). Ctrl-C stops stimulation at once and keeps the data.
-
-    Exit codes: 0 done, 1 the run stopped (data kept), 2 bad input (nothing stimulated).
-    """
+    """Run the identification protocol and fit every model parameter."""
     _identify(subject, protocol, plant, seed, realtime, subjects, results, rig)
 
 
-@app.command()
+@app.command(help=(
+    "Run a short simulated session end to end on the built-in participant P1.\n\n"
+    "Identifies subject DEMO from virtual participant P1 with the short protocol protocols/demo.yaml, prints the "
+    "fitted parameters and how close they are to P1's true values, and writes SUBJECTS/DEMO.yaml and "
+    "RESULTS/DEMO/*.h5."))
 def demo(
     subjects: SubjectsDir = Path("subjects"),
     results: ResultsDir = Path("results"),
     seed: Seed = 1,
     realtime: Realtime = False,
 ) -> None:
-    """Run a short simulated session end to end on the built-in participant P1.
-
-    Identifies subject DEMO from virtual participant P1 with the short protocol protocols/demo.yaml,
-    prints the fitted parameters and how close they are to P1's true values, and writes
-    SUBJECTS/DEMO.yaml and RESULTS/DEMO/*.h5.
-    """
+    """Run a short simulated session end to end on the built-in participant P1."""
     from .protocols import builtin_protocol
     from .subjects import find_virtual_subject
     _identify("DEMO", builtin_protocol("demo"), find_virtual_subject("P1"), seed, realtime, subjects, results, None,
               compare_with_plant=True)
 
 
-@protocol_app.command("check")
+@protocol_app.command("check", help=(
+    "Validate a protocol and print its dry run (steps, duration, peak current); nothing runs.\n\n"
+    "Every problem is reported as FILE:LINE: message, with exit code 2."))
 def protocol_check(
     file: Annotated[Path, typer.Argument(help="Protocol YAML file to check.")],
 ) -> None:
-    """Validate a protocol and print its dry run (steps, duration, peak current); nothing runs.
-
-    Every problem is reported as FILE:LINE: message, with exit code 2.
-    """
+    """Validate a protocol and print its dry run; nothing runs."""
     from .plans import summarize
     from .protocols import load_protocol
     try:
