@@ -1,13 +1,10 @@
-r"""Recruitment (eq. 2.7, ERRATA) and first-order muscle activation (eq. 2.6).
-
-The models package uses numpy only, except that one filter: scipy's ``lfilter``.
-"""
+r"""Recruitment (eq. 2.7, ERRATA) and first-order muscle activation (eq. 2.6)."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from scipy.signal import lfilter
+from .recurrence import solve_linear_recurrence
 
 
 def normalized_stimulation(current_mA, threshold_mA: float, saturation_mA: float):
@@ -78,19 +75,7 @@ def activation_response(u, dt_s, Ta: float, a0: float = 0.0):
     u = np.asarray(u, dtype=float)
     dt = np.broadcast_to(np.asarray(dt_s, dtype=float), u.shape)
     decay = np.exp(-dt / Ta)
-    a = np.empty_like(u)
-    # Runs of equal intervals are a time-invariant first-order filter (scipy's lfilter, in C);
-    # a session has one run per step, split by the gaps between steps.
-    # (sample times carry rounding noise: intervals within 1e-9 relative count as equal)
-    edges = np.concatenate(([0], np.flatnonzero(np.abs(np.diff(dt)) > 1e-9 * dt[1:]) + 1, [u.size]))
-    a_k = float(a0)
-    for start, stop in zip(edges[:-1], edges[1:]):
-        d = float(decay[start])
-        # y[k] = a at sample start+k+1;  y[k] = d y[k-1] + (1 - d) u[k]
-        y, _ = lfilter([1.0 - d], [1.0, -d], u[start:stop], zi=[d * a_k])
-        a[start] = a_k
-        a[start + 1:stop] = y[:-1]
-        a_k = float(y[-1])
+    a, _ = solve_linear_recurrence(-dt / Ta, u * (1.0 - decay), a0)
     frac = np.where(dt > 0, (Ta / np.where(dt > 0, dt, 1.0)) * (1.0 - decay), 1.0)
     a_mean = u + (a - u) * frac
     return a, a_mean

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-_MAX_LOG_GROWTH = 200.0   # keep exp(-L) below e^200: far from overflow, and no precision lost
+_MAX_LOG_GROWTH = 600.0   # keep exp(-L) below e^600 (doubles reach e^709): fewer, longer chunks
+_WINDOW = 8192            # look ahead this far for a chunk's end, so that the work stays linear
 
 
 def solve_linear_recurrence(log_decay: np.ndarray, forcing: np.ndarray, x0: float) -> tuple[np.ndarray, float]:
@@ -38,7 +39,7 @@ def solve_linear_recurrence(log_decay: np.ndarray, forcing: np.ndarray, x0: floa
     x_k = float(x0)
     start = 0
     while start < n:
-        growth = -np.cumsum(g[start:])
+        growth = -np.cumsum(g[start:start + _WINDOW])
         stop = start + int(np.searchsorted(growth, _MAX_LOG_GROWTH, side="right"))
         stop = min(n, max(stop, start + 1))
         L = np.concatenate(([0.0], np.cumsum(g[start:stop])))
