@@ -119,6 +119,12 @@ def _provenance(results_path: Path, protocol: Protocol, fits: dict) -> dict:
     }
 
 
+def _stop_reason(exc: BaseException) -> str:
+    if isinstance(exc, KeyboardInterrupt):
+        return "stopped by SIGTERM" if exc.args == ("SIGTERM",) else "stopped by Ctrl-C"
+    return f"{type(exc).__name__}: {exc}"
+
+
 def run_identify(prepared: PreparedSession, realtime: bool = False, progress: ProgressFn | None = None,
                  on_fit=None) -> IdentifyOutcome:
     """Run a prepared identification on the simulated rig and write the subject file.
@@ -169,29 +175,36 @@ def run_identify(prepared: PreparedSession, realtime: bool = False, progress: Pr
                         on_fit(fit)
             rig.stimulator.stop()
             ident.refine()
+            for group, fit in ident.fits.items():
+                store.write_fit(group, fit.as_record())
+            for group, fit in ident.alternatives.items():
+                store.write_fit(f"alternative_{group}", fit.as_record())
+            # The pulse train the parameters belong to (section 2.2.1: they hold only for it), and
+            # the participant's own current limit.
+            previous = p.existing.stimulation if p.existing is not None else Stimulation(
+                max_mA=p.plant.stimulation.max_mA)
+            stimulation = replace(previous, frequency_Hz=stim_settings["frequency_Hz"],
+                                  pulse_width_us=stim_settings["pulse_width_us"])
+            subject = ident.subject(p.subject_id, stimulation, _provenance(store.path, protocol, ident.fits))
+            store.set_attrs(identified_subject=subject_text(subject))
     except BaseException as exc:
         rig.stimulator.stop()                           # first, whatever happened
-        reason = "stopped by Ctrl-C" if isinstance(exc, KeyboardInterrupt) else f"{type(exc).__name__}: {exc}"
+        reason = _stop_reason(exc)
         store.set_attrs(clamp_counts=rig.stimulator.clamp_counts)
         store.finish("aborted", reason)
         if isinstance(exc, (KeyboardInterrupt, FesrunError)):
             raise RunAborted(f"{reason}; stimulation is off and the samples are kept in {store.path}",
                              str(store.path)) from exc
         raise
-    for group, fit in ident.fits.items():
-        store.write_fit(group, fit.as_record())
-    for group, fit in ident.alternatives.items():
-        store.write_fit(f"alternative_{group}", fit.as_record())
-    # The pulse train the parameters belong to (section 2.2.1: they hold only for it), and the
-    # participant's own current limit.
-    previous = p.existing.stimulation if p.existing is not None else Stimulation(max_mA=p.plant.stimulation.max_mA)
-    stimulation = replace(previous, frequency_Hz=stim_settings["frequency_Hz"],
-                          pulse_width_us=stim_settings["pulse_width_us"])
-    subject = ident.subject(p.subject_id, stimulation, _provenance(store.path, protocol, ident.fits))
-    store.set_attrs(identified_subject=subject_text(subject), clamp_counts=rig.stimulator.clamp_counts)
+    store.set_attrs(clamp_counts=rig.stimulator.clamp_counts)
     protocol_time = rig.clock.now()
     store.finish("complete")
-    subject_path = save_subject(subject, p.subjects_dir / f"{p.subject_id}.yaml")
+    try:
+        subject_path = save_subject(subject, p.subjects_dir / f"{p.subject_id}.yaml")
+    except OSError as exc:
+        raise RunAborted(f"the session is complete but the subject file could not be written ({exc}); the "
+                         f"identified values are in {store.path} (attribute identified_subject)",
+                         str(store.path)) from exc
     return IdentifyOutcome(subject=subject, subject_path=subject_path, results_path=store.path, fits=ident.fits,
                            alternatives=ident.alternatives, plant=p.plant, protocol=protocol,
                            stale_marked=store.stale_marked, clamp_counts=dict(rig.stimulator.clamp_counts),

@@ -34,13 +34,13 @@ sample_rate_Hz: 100
 stimulation: {channel: 1, frequency_Hz: 35, pulse_width_us: 400, max_mA: 100}
 steps:
   - threshold_ramp: {name: ramp, knee_deg: 60, first_mA: 20, last_mA: 60, count: 3, train_s: 0.5, rest_s: 0.5,
-                     average_last_s: 0.5, lead_s: 1.5}
-  - push_pull: {name: holds, knee_deg: [0, 20, 45, 60], settle_s: 2, hold_s: 0.5}
+                     average_last_s: 0.5, lead_s: 2}
+  - push_pull: {name: holds, knee_deg: [0, 20, 45, 60, 80], settle_s: 2, hold_s: 0.5}
   - pendulum: {name: drop, release_knee_deg: 5, drops: 1, hold_s: 1.5, record_s: 1}
   - isometric: {name: iso, knee_deg: [20, 40, 60], current_mA: saturation, settle_s: 1.5, baseline_s: 0.5,
                 train_s: 0.5, rest_s: 0.5, average_last_s: 0.5}
   - threshold_ramp: {name: over, knee_deg: 60, first_mA: 20, last_mA: 100, count: 3, train_s: 0.5, rest_s: 0.5,
-                     average_last_s: 0.5, lead_s: 0.5}
+                     average_last_s: 0.5, lead_s: 2}
 """
 
 

@@ -344,7 +344,7 @@ def test_sigterm_in_the_loop_becomes_run_aborted_and_the_handler_is_restored(dir
         return read(self)
 
     monkeypatch.setattr(SimSensors, "read", read_then_terminate)
-    with pytest.raises(RunAborted, match="^stopped by Ctrl-C"):
+    with pytest.raises(RunAborted, match="^stopped by SIGTERM"):
         run(prepare(dirs))
     assert signal.getsignal(signal.SIGTERM) is before
     assert_stopped_first(trace, trace.events.index(("failed", "sigterm")))
@@ -376,42 +376,46 @@ def test_a_failed_fit_aborts_with_stimulation_off(dirs, trace):
     assert not (subjects / "P1.yaml").exists()
 
 
-# --- bugs in run_identify's error handling (xfail: see the reasons) -------------------------------
+# --- errors after the last step (fits, the subject file) ----------------------------------------
 
-@pytest.mark.xfail(strict=True, reason="fesrun/session.py run_identify: make_sim_rig() and check_rig() run after "
-                                       "SessionStore.create() but outside the try block, so a rig that fails "
-                                       "check_rig leaves the session file 'running' (store never finished) and "
-                                       "DeviceError escapes instead of RunAborted")
-def test_a_rig_that_fails_its_check_leaves_the_session_aborted(dirs, trace, monkeypatch):
+def test_a_rig_that_fails_its_check_stimulates_nothing_and_creates_no_file(dirs, trace, monkeypatch):
     _, results, _ = dirs
 
     def failing_check(rig):
         raise DeviceError("the rig's stimulator (X) does not implement Stimulator")
 
     monkeypatch.setattr(session_mod, "check_rig", failing_check)
-    with pytest.raises(RunAborted):
+    with pytest.raises(DeviceError, match="does not implement"):
         run(prepare(dirs))
-    (path,) = session_files(results)
-    assert open_session(path).attrs["status"] == "aborted"
+    assert session_files(results) == [] and trace.stores == []
+    assert not [e for e in trace.events if e[0] in ("start", "set_pulses")]
 
 
-@pytest.mark.xfail(strict=True, reason="fesrun/session.py run_identify: after the try block, write_fit, "
-                                       "ident.subject() (Identification.rest_angle_rad raises FitError when the "
-                                       "identified passive torque has no rest angle) and save_subject run "
-                                       "unprotected: a FitError there escapes as FitError, not RunAborted, and "
-                                       "the session file is left 'running' (store.finish never called)")
 def test_a_fit_failing_after_the_last_step_aborts_the_session(dirs, trace, monkeypatch):
-    _, results, _ = dirs
+    # Identification.rest_angle_rad raises this FitError when building the subject after the last step
+    _, results, subjects = dirs
 
     def no_rest_angle(self, *args, **kwargs):
+        trace.events.append(("failed", "subject"))
         raise FitError("the identified passive torque has no rest angle between -17 and 149 deg")
 
     monkeypatch.setattr(Identification, "subject", no_rest_angle)
-    with pytest.raises(RunAborted, match="FitError"):
+    with pytest.raises(RunAborted, match="^FitError: the identified passive torque has no rest angle") as info:
         run(prepare(dirs))
-    assert trace.rig.plant.current_mA == 0.0
     (path,) = session_files(results)
-    assert open_session(path).attrs["status"] == "aborted"
+    assert info.value.results_path == str(path)
+    failed = trace.events.index(("failed", "subject"))
+    assert ("stop",) in trace.events[:failed]            # stimulation ended with the protocol...
+    assert not [e for e in trace.events[failed:] if e[0] == "set_pulses"]
+    finishes = [e for e in trace.events if e[0] == "finish"]
+    assert finishes == [("finish", "aborted", "FitError: the identified passive torque has no rest angle "
+                                              "between -17 and 149 deg")]
+    assert trace.rig.plant.current_mA == 0.0 and not trace.rig.stimulator._device.running
+    data = open_session(path)                            # ...and the file is closed, aborted, complete steps
+    assert data.attrs["status"] == "aborted"
+    assert [s.attrs["status"] for s in data.steps.values()] == ["complete", "complete"]
+    assert [s.columns["t_s"].size for s in data.steps.values()] == [N1, N2]
+    assert not (subjects / "P1.yaml").exists()
 
 
 # --- bad input never stimulates ----------------------------------------------------------------------
@@ -453,16 +457,15 @@ def test_bad_input_never_stimulates_and_creates_no_results_file(dirs, trace, pro
     assert trace.events == [] and trace.rigs == [] and trace.stores == []
 
 
-@pytest.mark.xfail(strict=True, reason="fesrun/session.py prepare_identify does not check that --subjects can "
-                                       "hold the subject file: with --subjects pointing at a regular file the whole "
-                                       "protocol is stimulated, then save_subject (path.parent.mkdir) raises "
-                                       "FileExistsError after the session is already marked complete")
-def test_a_subjects_folder_that_is_a_file_is_bad_input(dirs, trace):
-    tmp, results, _ = dirs
-    not_a_folder = tmp / "subjects.txt"
+@pytest.mark.parametrize("option", ["subjects", "results"])
+def test_a_folder_option_that_is_a_file_is_bad_input(dirs, trace, option):
+    tmp, results, subjects = dirs
+    not_a_folder = tmp / f"{option}.txt"
     not_a_folder.write_text("not a folder\n", encoding="utf-8")
+    folders = {"subjects_dir": subjects, "results_dir": results, f"{option}_dir": not_a_folder}
     with pytest.raises(InputError):
-        prepare_identify("P1", tmp / "short.yaml", seed=1, subjects_dir=not_a_folder, results_dir=results)
+        prepare_identify("P1", tmp / "short.yaml", seed=1, **folders)
+    assert not results.exists() and trace.events == [] and trace.stores == []
 
 
 # --- the process killed: SIGKILL and SIGTERM --------------------------------------------------------
@@ -544,7 +547,7 @@ def test_sigterm_stops_the_device_and_marks_the_file_aborted(dirs):
     output = (tmp / "child_output.txt").read_text(encoding="utf-8")
     assert code == 1, output
     flat = "".join(output.split())
-    assert "error:stoppedbyCtrl-C;stimulationisoffandthesamplesarekeptin" in flat
+    assert "error:stoppedbySIGTERM;stimulationisoffandthesamplesarekeptin" in flat
 
     # the device was stopped before the store finished, and nothing was sent after
     events = events_path.read_text(encoding="utf-8").splitlines()
@@ -552,13 +555,13 @@ def test_sigterm_stops_the_device_and_marks_the_file_aborted(dirs):
     stop = events.index("stop")
     finishes = [i for i, e in enumerate(events) if e.startswith("finish ")]
     assert len(finishes) == 1 and stop < finishes[0]
-    assert events[finishes[0]] == "finish aborted stopped by Ctrl-C"
+    assert events[finishes[0]] == "finish aborted stopped by SIGTERM"
     assert not [e for e in events if e.startswith("set_pulses_after_stop")]
 
     # the file is closed, aborted, and holds the samples up to the signal
     attrs, steps = read_plain(path)
     assert attrs["status"] == "aborted"
-    assert attrs["abort_reason"] == "stopped by Ctrl-C"
+    assert attrs["abort_reason"] == "stopped by SIGTERM"
     assert attrs["end_time"]
     step_attrs, columns = steps[STEP1]
     assert step_attrs["status"] == "aborted"
