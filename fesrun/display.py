@@ -71,16 +71,15 @@ def summary_table(summary: ProtocolSummary) -> Table:
         table.add_column(name, justify=justify)
     for s in summary.steps:
         label = s.name if s.name == s.kind else f"{s.name} ({s.kind})"
-        table.add_row(str(s.index + 1), label, s.test, _duration(s.duration_s), s.peak)
+        table.add_row(str(s.index + 1), label, s.test, format_duration(s.duration_s), s.peak)
     return table
 
 
-def _duration(seconds: float) -> str:
+def format_duration(seconds: float) -> str:
+    """Return ``seconds`` as '2 min 05.0 s'."""
     minutes, sec = divmod(seconds, 60.0)
     return f"{int(minutes)} min {sec:04.1f} s" if minutes else f"{sec:.1f} s"
 
-
-format_duration = _duration
 
 
 @contextmanager
@@ -99,6 +98,6 @@ def protocol_progress(console: Console, total_s: float):
                 state["step"], state["last_total"] = step, step_total_s
             protocol_s = state["offset"] + done_s
             bar.update(task, completed=protocol_s, description=f"{step.index + 1}. {step.name}",
-                       clock=f"{_duration(protocol_s)} / {_duration(total_s)}")
+                       clock=f"{format_duration(protocol_s)} / {format_duration(total_s)}")
 
         yield progress

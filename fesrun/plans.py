@@ -257,7 +257,7 @@ def summarize(protocol: Protocol) -> ProtocolSummary:
             text = f"{level} (<= {protocol.stimulation['max_mA']:g} mA)"
             symbolic.add(level)
         elif np.isnan(plan.current_mA).any():
-            text = f"from the model (<= saturation)"
+            text = "from the model (<= saturation)"
             symbolic.add("saturation")
         else:
             text = f"{peak:g} mA" if peak > 0 else "-"

@@ -293,10 +293,10 @@ def load_protocol(path: str | Path, known: set[str] | None = None, text: str | N
         seen[s.name] = s.index
     _check_dependencies(doc, steps, known or set())
     return Protocol(path=str(path), name=top["name"], description=top["description"], sample_rate_Hz=rate,
-                    stimulation=stim, steps=tuple(steps), text=doc_text(doc, text))
+                    stimulation=stim, steps=tuple(steps), text=_doc_text(doc, text))
 
 
-def doc_text(doc: Document, text: str | None) -> str:
+def _doc_text(doc: Document, text: str | None) -> str:
     return text if text is not None else Path(doc.path).read_text(encoding="utf-8")
 
 

@@ -16,7 +16,6 @@ from pathlib import Path
 from . import __version__
 from .errors import FesrunError, InputError, RunAborted
 from .identify.procedure import Identification, StepSamples
-from .identify.result import FitResult
 from .plans import compile_step, summarize
 from .protocols import Protocol, builtin_protocol, load_protocol
 from .rig import SimRigConfig, StimulationLimits, check_rig, load_rig_config, make_sim_rig

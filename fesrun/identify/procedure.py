@@ -239,13 +239,10 @@ class Identification:
         split = fit_fatigue_split(step.t_s, active, step.phase, step.phase_names, step.segment)
         split.steps = (step.group,)
         self.alternatives["fatigue"] = split
-        # a previous ODE fit (pass 2) is the best start; else the split fit's biased values
-        previous = self.fits.get("fatigue")
-        init = FatigueParams(**(previous.params if previous and previous.extra.get("ode") else split.params))
+        init = FatigueParams(**split.params)         # biased, but a good start
         fit = fit_fatigue_ode(t, current, idx, active, self.values["threshold_mA"], self.values["saturation_mA"],
                               self.values["Ta"], init=init)
         fit.extra["split_fit"] = {k: float(v) for k, v in split.params.items()}
-        fit.extra["ode"] = True
         return [self._accept(fit, step)]
 
     # -- the session's timeline and fitness ----------------------------------------------------

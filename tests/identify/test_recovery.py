@@ -9,7 +9,6 @@ within 0.5 N m over 5-75 deg; predicted pendulum and sinusoid responses within 2
 
 from __future__ import annotations
 
-import math
 from dataclasses import replace
 
 import numpy as np
