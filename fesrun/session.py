@@ -112,7 +112,8 @@ def _provenance(results_path: Path, protocol: Protocol, fits: dict) -> dict:
     return {
         "results": str(results_path), "protocol": protocol.path, "protocol_sha256": protocol.sha256,
         "date": datetime.now(timezone.utc).isoformat(timespec="seconds"), "fesrun_version": __version__,
-        "fits": {group: {"steps": list(f.steps), "rms": float(f.rms), "rms_unit": f.rms_unit, "method": f.method,
+        "fits": {group: {"steps": list(f.steps), "rms": float(f"{f.rms:.4g}"), "rms_unit": f.rms_unit,
+                         "method": f.method,
                          "params": sorted(f.params)}
                  for group, f in fits.items()},
     }

@@ -161,20 +161,25 @@ def load_subject(path: str | Path, require_model: bool = True, text: str | None 
     return _subject_from_document(load_document(path, SubjectFileError, text), require_model)
 
 
+def _sig(value: float, digits: int = 7) -> float:
+    """Round to ``digits`` significant digits: fits are not better than that, and files stay readable."""
+    return float(f"{float(value):.{digits}g}")
+
+
 def subject_to_dict(subject: Subject) -> dict:
-    """Return the subject as the plain mapping its file holds."""
+    """Return the subject as the plain mapping its file holds (values to 7 significant digits)."""
     out: dict = {"id": subject.id}
     if subject.description:
         out["description"] = subject.description
     if subject.source:
         out["source"] = subject.source
     if subject.knee is not None:
-        out["knee"] = {k: float(v) for k, v in asdict(subject.knee).items() if v is not None}
+        out["knee"] = {k: _sig(v) for k, v in asdict(subject.knee).items() if v is not None}
     if subject.Ta is not None:
-        out["activation"] = {"Ta": float(subject.Ta)}
-    out["stimulation"] = {k: float(v) for k, v in asdict(subject.stimulation).items() if v is not None}
+        out["activation"] = {"Ta": _sig(subject.Ta)}
+    out["stimulation"] = {k: _sig(v) for k, v in asdict(subject.stimulation).items() if v is not None}
     if subject.fatigue is not None:
-        out["fatigue"] = {k: float(v) for k, v in asdict(subject.fatigue).items()}
+        out["fatigue"] = {k: _sig(v) for k, v in asdict(subject.fatigue).items()}
     if subject.identification:
         out["identification"] = subject.identification
     return out

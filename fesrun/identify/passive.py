@@ -98,4 +98,10 @@ def fit_passive(knee_rad, torque_Nm) -> FitResult:
                        extra={"knee_rad": phi.tolist(), "torque_Nm": tau.tolist()})
     if d1 <= 1e-9 and abs(k0) > 1e-6:
         result.warnings.append("linear stiffness d1 fitted as 0: phi0 is undetermined")
+    for name, value, bound in (("d4", d4, hi[4]), ("d6", d6, lo[6])):
+        if abs(value - bound) < 1e-3 * abs(bound):
+            result.warnings.append(f"{name} = {value:.4g} 1/rad is at its search bound: the holds don't show the "
+                                   f"shape of that exponential term (its torque at the holds is still fitted); "
+                                   f"hold more angles near {'full flexion' if name == 'd4' else 'full extension'} "
+                                   f"to pin it")
     return result
