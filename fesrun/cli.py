@@ -119,6 +119,25 @@ def demo(
               compare_with_plant=True)
 
 
+@app.command(help=(
+    "Fit a recorded identification session again, without stimulating.\n\n"
+    "Reads RESULTS_FILE (a results/<SUBJECT>/*_identify.h5), fits every completed step as `identify` does, "
+    "prints the table and writes SUBJECTS/<SUBJECT>.yaml (an earlier version is kept under SUBJECTS/history/). "
+    "Use it after a fit failed or a session was stopped (its completed steps count), or to fit old data with a "
+    "newer fesrun. The session file is only read."))
+def refit(
+    results_file: Annotated[Path, typer.Argument(help="Session file of an identification.")],
+    subjects: SubjectsDir = Path("subjects"),
+) -> None:
+    """Fit a recorded identification session again, without stimulating."""
+    from .session import refit_session
+    try:
+        outcome = refit_session(results_file, subjects)
+    except FesrunError as exc:
+        _fail(exc)
+    _report_identify(outcome)
+
+
 @protocol_app.command("check", help=(
     "Validate a protocol and print its dry run (steps, duration, peak current); nothing runs.\n\n"
     "Every problem is reported as FILE:LINE: message, with exit code 2."))

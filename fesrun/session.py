@@ -35,7 +35,7 @@ class IdentifyOutcome:
     results_path: Path
     fits: dict                     # group -> FitResult in force
     alternatives: dict             # group -> FitResult of a non-default method (the split fatigue fit)
-    plant: Subject
+    plant: Subject | None          # the simulated participant (None for a session on a person)
     protocol: Protocol
     stale_marked: list = field(default_factory=list)
     clamp_counts: dict = field(default_factory=dict)
@@ -119,6 +119,65 @@ def _provenance(results_path: Path, protocol: Protocol, fits: dict) -> dict:
     }
 
 
+def _identified_subject(ident: Identification, subject_id: str, existing: Subject | None, person_max_mA: float,
+                        protocol: Protocol, results_path: Path) -> Subject:
+    """Return the identified subject, with the pulse train its parameters belong to.
+
+    The parameters hold only for the frequency and pulse width they were measured with (section
+    2.2.1); the participant's own current limit carries over from their file.
+    """
+    previous = existing.stimulation if existing is not None else Stimulation(max_mA=person_max_mA)
+    stimulation = replace(previous, frequency_Hz=protocol.stimulation["frequency_Hz"],
+                          pulse_width_us=protocol.stimulation["pulse_width_us"])
+    return ident.subject(subject_id, stimulation, _provenance(results_path, protocol, ident.fits))
+
+
+def refit_session(results_path: str | Path, subjects_dir: str | Path = "subjects") -> IdentifyOutcome:
+    """Fit a recorded identification session again, without stimulating; write the subject file.
+
+    For a session whose fit failed, that was stopped (its completed steps are used), or that an
+    improved fesrun should fit anew. The session file is only read.
+
+    Raises
+    ------
+    InputError
+        The file is not an identification session of fesrun.
+    """
+    from .rig import Calibration
+    from .store import open_session
+    path = Path(results_path)
+    if not path.is_file():
+        raise InputError(f"{path}: no such session file")
+    try:
+        session = open_session(path)
+    except (OSError, KeyError, ValueError) as exc:
+        raise InputError(f"{path}: not a readable fesrun session file ({exc})") from None
+    attrs = session.attrs
+    if attrs.get("kind") != "identify" or "protocol_text" not in attrs:
+        raise InputError(f"{path}: not an identification session (kind = {attrs.get('kind')!r})")
+    subject_id = attrs["subject_id"]
+    protocol = load_protocol(attrs.get("protocol_path", "protocol"), known={"recruitment", "model"},
+                             text=attrs["protocol_text"])
+    snapshot = attrs.get("subject_snapshot") or ""
+    existing = load_subject(f"{path}:subject_snapshot", require_model=False, text=snapshot) if snapshot else None
+    rig = attrs.get("rig") or {}
+    calibration = Calibration(counts_per_rev=int(rig.get("counts_per_rev", 4096)), zero_counts=0,
+                              lever_m=float(rig.get("lever_m", 0.30)))
+    ident = Identification(base=existing)
+    for group, step in session.steps.items():
+        if step.attrs.get("status") != "complete":
+            continue                        # a step cut short by the stop: its fit would mislead
+        ident.add_step(StepSamples.from_columns(group, step.attrs, step.columns, calibration))
+    ident.refine()
+    person_max = existing.stimulation.max_mA if existing is not None else float(
+        (attrs.get("limits") or {}).get("max_mA", protocol.stimulation["max_mA"]))
+    subject = _identified_subject(ident, subject_id, existing, person_max, protocol, path)
+    subject_path = save_subject(subject, Path(subjects_dir) / f"{subject_id}.yaml")
+    plant = load_subject(f"{path}:plant", text=attrs["plant"]) if attrs.get("plant") else None
+    return IdentifyOutcome(subject=subject, subject_path=subject_path, results_path=path, fits=ident.fits,
+                           alternatives=ident.alternatives, plant=plant, protocol=protocol)
+
+
 def _stop_reason(exc: BaseException) -> str:
     if isinstance(exc, KeyboardInterrupt):
         return "stopped by SIGTERM" if exc.args == ("SIGTERM",) else "stopped by Ctrl-C"
@@ -179,13 +238,8 @@ def run_identify(prepared: PreparedSession, realtime: bool = False, progress: Pr
                 store.write_fit(group, fit.as_record())
             for group, fit in ident.alternatives.items():
                 store.write_fit(f"alternative_{group}", fit.as_record())
-            # The pulse train the parameters belong to (section 2.2.1: they hold only for it), and
-            # the participant's own current limit.
-            previous = p.existing.stimulation if p.existing is not None else Stimulation(
-                max_mA=p.plant.stimulation.max_mA)
-            stimulation = replace(previous, frequency_Hz=stim_settings["frequency_Hz"],
-                                  pulse_width_us=stim_settings["pulse_width_us"])
-            subject = ident.subject(p.subject_id, stimulation, _provenance(store.path, protocol, ident.fits))
+            subject = _identified_subject(ident, p.subject_id, p.existing, p.plant.stimulation.max_mA, protocol,
+                                          store.path)
             store.set_attrs(identified_subject=subject_text(subject))
     except BaseException as exc:
         rig.stimulator.stop()                           # first, whatever happened

@@ -86,3 +86,44 @@ def test_an_existing_subject_file_supplies_what_the_protocol_does_not_identify(t
     applied = session.steps["01_fatigue"].columns["applied_mA"]
     assert applied.max() == pytest.approx(77.0)          # 76.8 mA on a 1 mA grid
     assert "fatigue" in session.fits
+
+
+def test_refit_of_a_recorded_session_gives_the_same_subject(tmp_path, tiny_protocol):
+    from fesrun.session import refit_session
+    outcome = run(tmp_path, tiny_protocol, seed=9)
+    again = refit_session(outcome.results_path, tmp_path / "refit")
+    assert again.subject.stimulation == outcome.subject.stimulation
+    assert again.fits["passive"].params == outcome.fits["passive"].params
+    assert again.plant is not None and again.plant.id == "P1"
+
+
+def test_refit_of_a_stopped_session_uses_its_completed_steps(tmp_path, tiny_protocol, monkeypatch):
+    from fesrun.errors import RunAborted
+    from fesrun.rig.sim import SimSensors
+    from fesrun.session import refit_session
+    read, calls = SimSensors.read, {"n": 0}
+
+    def failing_read(self):
+        calls["n"] += 1
+        if calls["n"] == 2400:                   # inside the push/pull step
+            raise KeyboardInterrupt
+        return read(self)
+
+    monkeypatch.setattr(SimSensors, "read", failing_read)
+    with pytest.raises(RunAborted) as info:
+        run(tmp_path, tiny_protocol, seed=9)
+    monkeypatch.setattr(SimSensors, "read", read)
+    refitted = refit_session(info.value.results_path, tmp_path / "refit")
+    assert set(refitted.fits) == {"recruitment"}
+    assert 20 < refitted.subject.stimulation.threshold_mA < refitted.subject.stimulation.saturation_mA < 80
+
+
+def test_refit_refuses_what_is_not_an_identification_session(tmp_path):
+    from fesrun.errors import InputError
+    from fesrun.session import refit_session
+    bogus = tmp_path / "x.h5"
+    bogus.write_bytes(b"not hdf5")
+    with pytest.raises(InputError, match="not a readable fesrun session file"):
+        refit_session(bogus, tmp_path)
+    with pytest.raises(InputError, match="no such session file"):
+        refit_session(tmp_path / "missing.h5", tmp_path)
