@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .errors import ProtocolFileError
+from .subjects import PULSE_KEYS
 from .yamlio import Document, Key, check_mapping, format_path, load_document
 
 LEVELS = ("saturation", "threshold")
@@ -136,8 +137,7 @@ PROVIDES = {"threshold_ramp": {NEEDS_RECRUITMENT},
 
 STIMULATION_KEYS = [
     Key("channel", "int", default=1, lo=1, hi=8, help="stimulator channel of the quadriceps"),
-    Key("frequency_Hz", "number", default=35.0, lo=1.0, hi=100.0, help="pulse frequency, Hz"),
-    Key("pulse_width_us", "number", default=400.0, lo=20.0, hi=500.0, help="pulse width, us"),
+    *PULSE_KEYS,
     Key("max_mA", "number", default=80.0, lo=0.0, lo_open=True, hi=130.0,
         help="highest current of this protocol, mA"),
 ]

@@ -46,13 +46,17 @@ FATIGUE_KEYS = [
     Key("T_r", "number", required=True, lo=0.0, lo_open=True, help="recovery time constant in s"),
     Key("mu_min", "number", required=True, lo=0.0, hi=1.0, help="fitness when fully fatigued, 0..1"),
 ]
+# The pulse train: parameters identified with one hold only for it (section 2.2.1).
+PULSE_KEYS = [
+    Key("frequency_Hz", "number", default=35.0, lo=1.0, hi=100.0, help="pulse frequency, Hz"),
+    Key("pulse_width_us", "number", default=400.0, lo=20.0, hi=500.0, help="pulse width, us"),
+]
 STIMULATION_KEYS = [
     Key("threshold_mA", "number", lo=0.0, hi=130.0, help="current of the first significant contraction, mA"),
     Key("saturation_mA", "number", lo=0.0, hi=130.0, help="current of the largest contraction, mA"),
     Key("threshold_rule_mA", "number", lo=0.0, hi=130.0, help="threshold by the source's 3-sigma rule, mA"),
     Key("saturation_rule_mA", "number", lo=0.0, hi=130.0, help="saturation by the source's 1 % rule, mA"),
-    Key("frequency_Hz", "number", default=35.0, lo=1.0, hi=100.0, help="pulse frequency in Hz"),
-    Key("pulse_width_us", "number", default=400.0, lo=20.0, hi=500.0, help="pulse width in us"),
+    *PULSE_KEYS,
     Key("max_mA", "number", default=80.0, lo=0.0, lo_open=True, hi=130.0,
         help="highest current this participant may receive, mA"),
 ]
