@@ -14,8 +14,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .models import current_for_stimulation, normalized_stimulation, simulate
-from .models.knee import (anatomical_angle, gravity_torque, passive_torque, shank_angle,
-                          static_stimulation_for_angle, torque_length)
+from .models.knee import (anatomical_angle, relaxed_torque, rest_angle, shank_angle, static_stimulation_for_angle,
+                          torque_length)
 from .subjects import Subject
 
 
@@ -53,11 +53,6 @@ _UNITS = {"alpha": "1/(kg m^2)", "d2": "N m s/rad", "c0": "N m", "c1": "N m/rad"
           "saturation_mA": "mA", "mgl": "N m"}
 
 
-def _rest_angle(s: Subject) -> float:
-    from .rig.sim import SimPlant
-    return SimPlant(s).rest_angle()
-
-
 def predict_angle(s: Subject, t_s, current_mA, phi0_rad: float, mu0: float = 1.0) -> np.ndarray:
     """Return the anatomical angle (rad) subject ``s`` predicts for a current input, from rest at ``phi0_rad``."""
     st = s.stimulation
@@ -87,8 +82,7 @@ def compare(identified: Subject, plant: Subject) -> Comparison:
     true_tl = torque_length(phi, kp)
     c.torque_length_error = float(np.max(np.abs(torque_length(phi, ki) - true_tl)) / np.max(true_tl))
     phi = np.radians(np.linspace(5.0, 75.0, 141))
-    static = lambda k: passive_torque(phi, 0.0, k) + gravity_torque(phi, k)  # noqa: E731
-    c.static_torque_error_Nm = float(np.max(np.abs(static(ki) - static(kp))))
+    c.static_torque_error_Nm = float(np.max(np.abs(relaxed_torque(phi, ki) - relaxed_torque(phi, kp))))
 
     t = np.arange(0.0, 10.0, 0.01)
     zero = np.zeros_like(t)
@@ -101,7 +95,7 @@ def compare(identified: Subject, plant: Subject) -> Comparison:
     u_high = float(np.clip(static_stimulation_for_angle(math.radians(10.0), kp), 0.0, 1.0))
     u = u_low + (u_high - u_low) * 0.5 * (1.0 - np.cos(2.0 * math.pi * t / period))
     current = current_for_stimulation(u, plant.stimulation.threshold_mA, plant.stimulation.saturation_mA)
-    rest = _rest_angle(plant)
+    rest = rest_angle(plant.knee)
     c.sinusoid_rms_deg = _rms_deg(predict_angle(identified, t, current, rest), predict_angle(plant, t, current, rest))
     return c
 

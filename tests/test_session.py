@@ -127,3 +127,28 @@ def test_refit_refuses_what_is_not_an_identification_session(tmp_path):
         refit_session(bogus, tmp_path)
     with pytest.raises(InputError, match="no such session file"):
         refit_session(tmp_path / "missing.h5", tmp_path)
+
+
+def test_realtime_session_is_not_late_after_slow_fits_between_steps(tmp_path, monkeypatch):
+    """On a rig, time passes while fits run; the simulated participant's clock must too."""
+    import time
+
+    from fesrun.identify.procedure import Identification
+    protocol = tmp_path / "quick.yaml"
+    protocol.write_text("name: quick\nsteps:\n"
+                        "  - threshold_ramp: {count: 3, first_mA: 30, last_mA: 70, train_s: 0.5, rest_s: 0.5, average_last_s: 0.3, "
+                        "lead_s: 2}\n"
+                        "  - rest: {duration_s: 0.5, knee_deg: 60}\n")
+    add_step = Identification.add_step
+
+    def slow_add_step(self, step):
+        time.sleep(0.4)                         # 40 samples at 100 Hz: far beyond the deadline streak
+        return add_step(self, step)
+
+    monkeypatch.setattr(Identification, "add_step", slow_add_step)
+    prepared = prepare_identify("P1", protocol_path=protocol, seed=1, subjects_dir=tmp_path / "s",
+                                results_dir=tmp_path / "r")
+    outcome = run_identify(prepared, realtime=True)
+    steps = list(open_session(outcome.results_path).steps.values())
+    gap = steps[1].columns["t_s"][0] - steps[0].columns["t_s"][-1]
+    assert gap >= 0.4                           # the pause is in the session's timeline, as on a rig

@@ -22,9 +22,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import FitError
-from ..models import FatigueParams, KneeParams, LegParams, activation_response, fitness_response
+from ..models import FatigueParams, LegParams, activation_response, fitness_response
 from ..models import normalized_stimulation
-from ..models.knee import gravity_torque, passive_torque, torque_length
+from ..models.knee import rest_angle, static_stimulation_for_angle
 from ..plans import PlanContext
 from ..subjects import Stimulation, Subject
 from .fatigue import fit_fatigue_ode, fit_fatigue_split
@@ -141,8 +141,8 @@ class Identification:
 
     def hold_stimulation(self, phi_rad: float) -> float:
         """Return the normalised stimulation that holds the leg still at ``phi_rad``, by the model so far."""
-        k = knee_from_groups(self._passive(), 1.0, 0.0, self._torque_length())
-        return float(-(gravity_torque(phi_rad, k) + passive_torque(phi_rad, 0.0, k)) / torque_length(phi_rad, k))
+        return float(static_stimulation_for_angle(phi_rad, knee_from_groups(self._passive(), 1.0, 0.0,
+                                                                             self._torque_length())))
 
     def plan_context(self, sample_rate_Hz: float) -> PlanContext:
         """Return what the next step's plan may use."""
@@ -344,15 +344,10 @@ class Identification:
     # -- the result ------------------------------------------------------------------------------
     def rest_angle_rad(self) -> float:
         """Return the anatomical angle where the identified relaxed leg rests (gravity = passive)."""
-        from scipy.optimize import brentq
-        k = knee_from_groups(self._passive(), 1.0, 0.0)
-        f = lambda phi: gravity_torque(phi, k) + passive_torque(phi, 0.0, k)  # noqa: E731
-        grid = np.linspace(-0.3, 2.6, 600)
-        crossing = np.flatnonzero(np.diff(np.sign(f(grid))) > 0)
-        if crossing.size == 0:
+        phi = rest_angle(knee_from_groups(self._passive(), 1.0, 0.0))
+        if phi is None:
             raise FitError("the identified passive torque has no rest angle between -17 and 149 deg")
-        i = crossing[0]
-        return float(brentq(f, grid[i], grid[i + 1]))
+        return phi
 
     def subject(self, subject_id: str, stimulation: Stimulation, provenance: dict) -> Subject:
         """Return the identified subject (existing values kept where this session fitted none).
@@ -363,10 +358,8 @@ class Identification:
         v = self.values
         knee = None
         if self.has("mgl", "d1", "phi0", "d3", "d4", "d5", "d6", "c0", "c1", "c2", "alpha", "d2", "c3"):
-            theta_eq = math.pi / 2 - self.rest_angle_rad()
-            knee = KneeParams(alpha=v["alpha"], beta=v["alpha"] * v["mgl"], theta_eq=theta_eq, phi0=v["phi0"],
-                              d1=v["d1"], d2=v["d2"], d3=v["d3"], d4=v["d4"], d5=v["d5"], d6=v["d6"],
-                              c0=v["c0"], c1=v["c1"], c2=v["c2"], c3=v["c3"])
+            knee = knee_from_groups(self._passive(), v["alpha"], v["d2"], self._torque_length(), v["c3"],
+                                    theta_eq=math.pi / 2 - self.rest_angle_rad())
         elif self.base is not None:
             knee = self.base.knee
         recruitment = self.fits.get("recruitment")

@@ -196,6 +196,36 @@ def load_cell_torque(phi, phi_dot, activation, fitness, p: KneeParams, phi_ddot=
             + gravity_torque(phi, p, ops) + phi_ddot / p.alpha)
 
 
+def relaxed_torque(phi, p: KneeParams, ops=NUMPY):
+    r"""Return the torque the relaxed, still leg exerts at ``phi`` (rad), extension positive, in N m.
+
+    .. math:: \tau_p(\phi, 0) - m g l_c\cos\phi
+
+    What Test 2's holds measure, and the only static torque any test of the source sees.
+    """
+    return passive_torque(phi, 0.0, p, ops) + gravity_torque(phi, p, ops)
+
+
+def rest_angle(p: KneeParams, lo_rad: float = -0.3, hi_rad: float = 2.6) -> float | None:
+    """Return the anatomical angle in rad where the relaxed, free shank rests, or ``None``.
+
+    The first stable zero of :func:`relaxed_torque` in ``[lo_rad, hi_rad]`` (the torque rises
+    through zero with flexion there), by a grid and bisection.
+    """
+    grid = np.linspace(lo_rad, hi_rad, 600)
+    crossing = np.flatnonzero(np.diff(np.sign(relaxed_torque(grid, p))) > 0)
+    if crossing.size == 0:
+        return None
+    a, b = float(grid[crossing[0]]), float(grid[crossing[0] + 1])
+    for _ in range(60):
+        mid = 0.5 * (a + b)
+        if relaxed_torque(mid, p, SCALAR) < 0.0:
+            a = mid
+        else:
+            b = mid
+    return 0.5 * (a + b)
+
+
 def static_stimulation_for_angle(phi, p: KneeParams, fitness=1.0):
     r"""Return the normalised activation that holds the shank still at ``phi`` (rad).
 
@@ -203,4 +233,4 @@ def static_stimulation_for_angle(phi, p: KneeParams, fitness=1.0):
     Values outside [0, 1] mean the angle can't be held (it is flexed past rest, or beyond the
     muscle's strength).
     """
-    return (p.mgl * np.cos(phi) - passive_torque(phi, 0.0, p)) / (torque_length(phi, p) * fitness)
+    return -relaxed_torque(phi, p) / (torque_length(phi, p) * fitness)

@@ -15,7 +15,7 @@ import numpy as np
 
 from ..errors import DeviceError
 from ..models import LegParams, normalized_stimulation, shank_angle
-from ..models.knee import SCALAR, anatomical_angle, load_cell_torque
+from ..models.knee import SCALAR, anatomical_angle, load_cell_torque, rest_angle
 from ..models.leg import rk4_step, rk4_step_muscle, scalar_rhs
 from ..subjects import Subject
 from .config import SimRigConfig
@@ -47,7 +47,7 @@ class SimPlant:
         self.fixture_speed = fixture_speed_rad_s
         self.t = 0.0
         self.current_mA = 0.0
-        self.u = 0.0
+        self.u = 0.0                 # eq. 2.7 of current_mA
         self.locked = False
         self._move = None            # (t0, phi0, phi1, duration) of the arm's current move
         self.x = (shank_angle(self.rest_angle(), self.knee.theta_eq), 0.0, 0.0, 1.0)
@@ -66,24 +66,17 @@ class SimPlant:
 
     def rest_angle(self) -> float:
         """Return the anatomical angle in rad where the relaxed, free shank comes to rest."""
-        from scipy.optimize import brentq
-
-        from ..models.knee import gravity_torque, passive_torque
-        f = lambda phi: gravity_torque(phi, self.knee) + passive_torque(phi, 0.0, self.knee)  # noqa: E731
-        grid = np.linspace(-0.3, 2.6, 600)
-        vals = f(grid)
-        # f is the extension torque: stable rest where it rises through zero with flexion
-        crossing = np.nonzero(np.diff(np.sign(vals)) > 0)[0]
-        if crossing.size == 0:
-            return float(grid[np.argmin(np.abs(vals))])
-        i = crossing[0]
-        return float(brentq(f, grid[i], grid[i + 1]))
+        phi = rest_angle(self.knee)
+        if phi is None:
+            raise DeviceError(f"plant {self.subject.id}: the relaxed leg has no rest angle between -17 and 149 deg")
+        return phi
 
     # -- inputs --------------------------------------------------------------------------------
     def set_current(self, current_mA: float) -> None:
         """Apply a quadriceps current in mA from now on (eq. 2.7 maps it to ``u``)."""
-        self.current_mA = current_mA
-        self.u = normalized_stimulation(current_mA, self.threshold_mA, self.saturation_mA)
+        if current_mA != self.current_mA:
+            self.current_mA = current_mA
+            self.u = normalized_stimulation(current_mA, self.threshold_mA, self.saturation_mA)
 
     def lock(self, knee_rad: float) -> None:
         """Catch the shank and move it to ``knee_rad`` on a smooth (cosine) path, then hold."""
@@ -212,7 +205,12 @@ class SimFixture:
 
 
 class SimClock:
-    """Simulated time; with ``realtime`` it also keeps pace with the wall clock."""
+    """Simulated time; with ``realtime`` it keeps pace with the wall clock.
+
+    In realtime the simulated participant lives in wall-clock time, as a real one does: time spent
+    between steps (fitting, say) passes for the plant too, with the current held (at 0: the runner
+    switches stimulation off between steps), so the next step does not start "late".
+    """
 
     def __init__(self, plant: SimPlant, realtime: bool = False):
         self.plant = plant
@@ -220,15 +218,19 @@ class SimClock:
         self._wall0 = time.monotonic()
         self._t0 = plant.t
 
+    def _wall_t(self) -> float:
+        return self._t0 + (time.monotonic() - self._wall0)
+
     def now(self) -> float:
-        return self.plant.t
+        """Return session time in s (realtime: never behind the wall clock)."""
+        return max(self.plant.t, self._wall_t()) if self.realtime else self.plant.t
 
     def wait_until(self, t_s: float) -> float:
+        """Integrate the plant to ``t_s``; in realtime, sleep until then and return the lateness in s."""
         self.plant.advance_to(t_s)
         if not self.realtime:
             return 0.0
-        target = self._wall0 + (t_s - self._t0)
-        delay = target - time.monotonic()
+        delay = t_s - self._wall_t()
         if delay > 0:
             time.sleep(delay)
             return 0.0

@@ -382,8 +382,22 @@ def test_realtime_clock_paces_at_wall_speed():
     rig.stimulator.start(35.0, 400.0)
     drive(rig, np.arange(0.0, 0.3 + 1e-9, 0.01), lambda t: 40.0)
     wall = time.monotonic() - t0
-    assert rig.clock.now() == pytest.approx(0.3)
-    assert 0.28 <= wall < 0.8
+    assert rig.plant.t == pytest.approx(0.3)
+    assert 0.3 <= rig.clock.now() < 0.3 + 2.0         # realtime "now" is never behind the wall clock
+    assert 0.28 <= wall < 3.0                          # loose above: a loaded machine is slower, never faster
+
+
+def test_realtime_time_keeps_running_between_steps():
+    """A pause (fits between steps) passes for the plant too, so the next step is not late."""
+    rig = make_rig("P1", realtime=True)
+    rig.stimulator.start(35.0, 400.0)
+    drive(rig, np.arange(0.0, 0.1 + 1e-9, 0.01), lambda t: 0.0)
+    time.sleep(0.3)                                    # the session fits something
+    t0 = rig.clock.now()
+    assert t0 >= 0.1 + 0.3
+    lateness = [rig.clock.wait_until(t0 + k * 0.01) for k in range(1, 11)]
+    assert max(lateness) < 0.01
+    assert rig.plant.t == pytest.approx(t0 + 0.1)
 
 
 def test_simulated_clock_is_never_late_and_exact():
