@@ -62,25 +62,41 @@ class Runner:
         self._lock_rad = math.nan
 
     def run_step(self, step: Step, plan: StepPlan) -> StepRecord:
-        """Execute one step's plan and return its record (also streamed to the store)."""
-        rig, store = self.rig, self.store
-        stim, sensors, clock, fixture = rig.stimulator, rig.sensors, rig.clock, rig.fixture
+        """Execute one step's plan and return its record (also streamed to the store).
+
+        On any exception (Ctrl-C included) the stimulator is stopped before the exception leaves.
+        """
+        stim = self.rig.stimulator
         attrs = {"kind": step.kind, "name": step.name, "index": step.index, "settings": step.params,
                  "phase_names": list(plan.phase_names), "notes": plan.notes, "protocol_line": step.line,
                  "sample_rate_Hz": 1.0 / self.dt_s}
         record = StepRecord(group=step.group, attrs=attrs, capacity=plan.n)
-        store.begin_step(record, rig.calibration)
-        currents = plan.current_mA.tolist()
-        locks = plan.lock_knee_rad.tolist()
-        segments = plan.segment.tolist()
-        phases = plan.phase.tolist()
+        self.store.begin_step(record, self.rig.calibration)
+        try:
+            self._loop(step, plan, record)
+        except BaseException:
+            stim.stop()                     # first: nothing else runs before the current is off
+            raise
+        # Between steps nothing is stimulated, whatever the next step does first.
+        stim.set_pulses(self.channel, 0.0, self.pulse_width_us)
+        self.store.end_step(record, "complete")
+        if self.progress is not None:
+            self.progress(step, plan.n * self.dt_s, plan.n * self.dt_s)
+        return record
+
+    def _loop(self, step: Step, plan: StepPlan, record: StepRecord) -> None:
+        """Run a step's samples (the order within a sample is in the module docstring)."""
+        rig, store = self.rig, self.store
+        stim, sensors, clock, fixture = rig.stimulator, rig.sensors, rig.clock, rig.fixture
         dt, ch, pw = self.dt_s, self.channel, self.pulse_width_us
+        # plain lists and locals: this loop runs a hundred times per second of every session
+        currents, locks = plan.current_mA.tolist(), plan.lock_knee_rad.tolist()
+        segments, phases = plan.segment.tolist(), plan.phase.tolist()
+        append, n, duration = record.append, plan.n, plan.n * dt
         t0 = clock.now()
         late_streak = 0
         next_report = time.monotonic()
-        duration = plan.n * dt
-        append = record.append
-        for k in range(plan.n):
+        for k in range(n):
             t = t0 + k * dt
             lock = locks[k]
             if not _same_lock(lock, self._lock_rad):
@@ -107,12 +123,6 @@ class Runner:
             if self.progress is not None and time.monotonic() >= next_report:
                 self.progress(step, (k + 1) * dt, duration)
                 next_report = time.monotonic() + 0.1
-        # Between steps nothing is stimulated, whatever the next step does first.
-        stim.set_pulses(ch, 0.0, pw)
-        store.end_step(record, "complete")
-        if self.progress is not None:
-            self.progress(step, duration, duration)
-        return record
 
 
 def _same_lock(a: float, b: float) -> bool:

@@ -58,6 +58,19 @@ class PreparedSession:
     results_dir: Path
 
 
+def _check_pulse_train(existing: Subject, subject_file: Path, protocol: Protocol) -> None:
+    """Refuse to mix parameters of another pulse train (section 2.2.1: they hold only for theirs)."""
+    have = existing.stimulation
+    identified = (existing.knee is not None or existing.Ta is not None or existing.fatigue is not None
+                  or have.threshold_mA is not None or have.saturation_mA is not None)
+    frequency, width = protocol.stimulation["frequency_Hz"], protocol.stimulation["pulse_width_us"]
+    if identified and (frequency, width) != (have.frequency_Hz, have.pulse_width_us):
+        raise InputError(f"{subject_file} was identified with {have.pulse_width_us:g} us pulses at "
+                         f"{have.frequency_Hz:g} Hz, but {protocol.path} uses {width:g} us at {frequency:g} Hz: "
+                         f"the parameters hold only for their pulse train. Use another subject id for the new "
+                         f"pulse train, or the file's settings in the protocol")
+
+
 def check_subject_id(subject_id: str) -> str:
     """Return ``subject_id`` if it is usable as a file name, else raise :class:`InputError`."""
     if not _SUBJECT_ID.match(subject_id):
@@ -86,6 +99,8 @@ def prepare_identify(subject_id: str, protocol_path: str | Path | None = None, p
     rig_config = load_rig_config(rig_path)
     known = Identification(base=existing).known_for_protocol()
     protocol = load_protocol(protocol_path or builtin_protocol("identify"), known=known)
+    if existing is not None:
+        _check_pulse_train(existing, subject_file, protocol)
     if protocol.stimulation["channel"] != rig_config.quadriceps_channel:
         raise InputError(f"{protocol.path}: stimulation.channel = {protocol.stimulation['channel']} but the rig's "
                          f"quadriceps electrodes are on channel {rig_config.quadriceps_channel}")
@@ -244,8 +259,10 @@ def run_identify(prepared: PreparedSession, realtime: bool = False, progress: Pr
     except BaseException as exc:
         rig.stimulator.stop()                           # first, whatever happened
         reason = _stop_reason(exc)
-        store.set_attrs(clamp_counts=rig.stimulator.clamp_counts)
-        store.finish("aborted", reason)
+        try:
+            store.set_attrs(clamp_counts=rig.stimulator.clamp_counts)
+        finally:
+            store.finish("aborted", reason)             # even if the file can't take more attributes
         if isinstance(exc, (KeyboardInterrupt, FesrunError)):
             raise RunAborted(f"{reason}; stimulation is off and the samples are kept in {store.path}",
                              str(store.path)) from exc

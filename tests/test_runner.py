@@ -300,9 +300,9 @@ def test_a_sensor_error_propagates_and_nothing_is_sent_after_it(store, exc):
         pytest.fail("run_step did not raise")
 
     failed = events.index(("failed",))
-    assert events[failed + 1:] == []             # no command, no arm move after the failure
+    assert events[failed + 1:] == [("stop",)]    # the stimulator is stopped first; no command, no arm move
     assert len(device.sent) == fail_at - 1       # one per sample read before it
-    assert device.sent[-1][1] > 0                # it failed while stimulating: run_identify must stop it
+    assert device.sent[-1][1] > 0                # it failed while stimulating
     store.finish("aborted", "sensor failed")
     data = open_session(store.path).steps[step.group]
     assert data.attrs["status"] == "aborted" and data.attrs["n_samples"] == fail_at - 1

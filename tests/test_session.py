@@ -152,3 +152,17 @@ def test_realtime_session_is_not_late_after_slow_fits_between_steps(tmp_path, mo
     steps = list(open_session(outcome.results_path).steps.values())
     gap = steps[1].columns["t_s"][0] - steps[0].columns["t_s"][-1]
     assert gap >= 0.4                           # the pause is in the session's timeline, as on a rig
+
+
+def test_parameters_of_another_pulse_train_are_refused_before_anything_runs(tmp_path):
+    from fesrun.errors import InputError
+    subjects = tmp_path / "subjects"
+    subjects.mkdir()
+    text = find_virtual_subject("P1").read_text().replace("pulse_width_us: 400", "pulse_width_us: 250")
+    (subjects / "P1.yaml").write_text(text)
+    protocol = tmp_path / "fatigue.yaml"
+    protocol.write_text("name: fatigue only\nsteps:\n  - fatigue: {potentiation_trains: 2, fatigue_s: 30, "
+                        "recovery_trains: 3}\n")
+    with pytest.raises(InputError, match="identified with 250 us pulses at 35 Hz, but .* uses 400 us"):
+        prepare_identify("P1", protocol_path=protocol, seed=1, subjects_dir=subjects, results_dir=tmp_path / "r")
+    assert not (tmp_path / "r").exists()

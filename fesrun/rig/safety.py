@@ -119,7 +119,9 @@ class SafeStimulator:
             raise
 
     def stop(self) -> None:
-        """Stop the device (idempotent)."""
-        self.stopped = True
-        self._last.clear()
-        self._device.stop()
+        """Stop the device (idempotent); the device's stop runs whatever happens before it."""
+        try:
+            self.stopped = True
+            self._last.clear()
+        finally:
+            self._device.stop()

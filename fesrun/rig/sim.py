@@ -215,15 +215,22 @@ class SimClock:
     def __init__(self, plant: SimPlant, realtime: bool = False):
         self.plant = plant
         self.realtime = realtime
-        self._wall0 = time.monotonic()
+        self._wall0: float | None = None      # set by the first look at the clock: session time 0
         self._t0 = plant.t
 
     def _wall_t(self) -> float:
+        if self._wall0 is None:
+            self._wall0 = time.monotonic()
         return self._t0 + (time.monotonic() - self._wall0)
 
     def now(self) -> float:
         """Return session time in s (realtime: never behind the wall clock)."""
-        return max(self.plant.t, self._wall_t()) if self.realtime else self.plant.t
+        if not self.realtime:
+            return self.plant.t
+        if self._wall0 is None:                # the first look starts the session's clock
+            self._wall_t()
+            return self.plant.t
+        return max(self.plant.t, self._wall_t())
 
     def wait_until(self, t_s: float) -> float:
         """Integrate the plant to ``t_s``; in realtime, sleep until then and return the lateness in s."""
