@@ -143,13 +143,14 @@ def refit(
     "Every problem is reported as FILE:LINE: message, with exit code 2."))
 def protocol_check(
     file: Annotated[Path, typer.Argument(help="Protocol YAML file to check.")],
+    subject: Annotated[Optional[Path], typer.Option(help="Subject file of the participant it is for: steps may then "
+                                                         "use what it holds (e.g. current_mA: saturation without "
+                                                         "a ramp), as `identify` allows.")] = None,
 ) -> None:
     """Validate a protocol and print its dry run; nothing runs."""
-    from .plans import summarize
-    from .protocols import load_protocol
+    from .session import check_protocol
     try:
-        protocol = load_protocol(file)
-        summary = summarize(protocol)
+        protocol, summary = check_protocol(file, subject)
     except FesrunError as exc:
         _fail(exc)
     console.print("[green]ok[/]: " + escape(f"{file} -- protocol '{protocol.name}', {len(protocol.steps)} steps, "

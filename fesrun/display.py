@@ -10,13 +10,9 @@ from rich.table import Table
 
 from .identify.result import FitResult
 from .plans import ProtocolSummary
+from .subjects import PARAM_UNITS
 from .validation import Comparison
 
-_PARAM_UNITS = {
-    "threshold_mA": "mA", "saturation_mA": "mA", "mgl": "N m", "d1": "N m", "phi0": "rad", "d3": "N m",
-    "d4": "1/rad", "d5": "N m", "d6": "1/rad", "c0": "N m", "c1": "N m/rad", "c2": "N m/rad^2", "Ta": "s",
-    "alpha": "1/(kg m^2)", "d2": "N m s/rad", "c3": "s/rad", "T_f": "s", "T_r": "s", "mu_min": "",
-}
 GROUP_TITLES = {
     "recruitment": "T1 recruitment", "passive": "T2 passive+gravity", "torque_length": "T3 torque-length",
     "activation": "T3 activation", "pendulum": "T4 pendulum", "torque_velocity": "T5 torque-velocity",
@@ -34,7 +30,7 @@ def fits_table(fits: dict[str, FitResult], alternatives: dict[str, FitResult] | 
         first = True
         for name, value in fit.params.items():
             table.add_row(GROUP_TITLES.get(group, group) if first else "", name, f"{value:.4g}",
-                          _PARAM_UNITS.get(name, ""), f"{fit.rms:.3g} {fit.rms_unit}".strip() if first else "")
+                          PARAM_UNITS.get(name, ""), f"{fit.rms:.3g} {fit.rms_unit}".strip() if first else "")
             first = False
         if group == "recruitment":
             for rule in ("threshold_rule_mA", "saturation_rule_mA"):
@@ -44,7 +40,7 @@ def fits_table(fits: dict[str, FitResult], alternatives: dict[str, FitResult] | 
     if split is not None:
         for name, value in split.params.items():
             table.add_row("split fits (biased)" if name == "T_f" else "", name, f"{value:.4g}",
-                          _PARAM_UNITS.get(name, ""), "source's method" if name == "T_f" else "")
+                          PARAM_UNITS.get(name, ""), "source's method" if name == "T_f" else "")
     return table
 
 

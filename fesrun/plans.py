@@ -93,7 +93,7 @@ class _Builder:
 
     def build(self, notes: dict) -> StepPlan:
         cols = [np.concatenate([p[i] for p in self.parts]) for i in range(4)]
-        return StepPlan(cols[0].copy(), cols[1], cols[2], cols[3], self.phase_names, notes)
+        return StepPlan(cols[0], cols[1], cols[2], cols[3], self.phase_names, notes)
 
 
 def _level(value, ctx: PlanContext, dry: bool) -> float:

@@ -293,11 +293,7 @@ def load_protocol(path: str | Path, known: set[str] | None = None, text: str | N
         seen[s.name] = s.index
     _check_dependencies(doc, steps, known or set())
     return Protocol(path=str(path), name=top["name"], description=top["description"], sample_rate_Hz=rate,
-                    stimulation=stim, steps=tuple(steps), text=_doc_text(doc, text))
-
-
-def _doc_text(doc: Document, text: str | None) -> str:
-    return text if text is not None else Path(doc.path).read_text(encoding="utf-8")
+                    stimulation=stim, steps=tuple(steps), text=doc.text)
 
 
 def builtin_protocol_dir() -> Path:

@@ -9,14 +9,14 @@ from __future__ import annotations
 
 import re
 import secrets
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 from datetime import datetime, timezone
 from pathlib import Path
 
 from . import __version__
 from .errors import FesrunError, InputError, RunAborted
 from .identify.procedure import Identification, StepSamples
-from .plans import compile_step, summarize
+from .plans import ProtocolSummary, compile_step, summarize
 from .protocols import Protocol, builtin_protocol, load_protocol
 from .rig import SimRigConfig, StimulationLimits, check_rig, load_rig_config, make_sim_rig
 from .runner import ProgressFn, Runner, sigterm_as_interrupt
@@ -56,6 +56,20 @@ class PreparedSession:
     seed: int
     subjects_dir: Path
     results_dir: Path
+    person_max_mA: float           # the participant's own current limit, mA
+
+
+def check_protocol(path: str | Path, subject_path: str | Path | None = None) -> tuple[Protocol, ProtocolSummary]:
+    """Validate a protocol (for a participant, if their subject file is given) and return its dry run.
+
+    With ``subject_path``, steps may use what the file already holds (``current_mA: saturation``
+    without a ramp, say), exactly as ``identify`` allows.
+    """
+    known: set = set()
+    if subject_path is not None:
+        known = Identification(base=load_subject(subject_path, require_model=False)).known_for_protocol()
+    protocol = load_protocol(path, known=known)
+    return protocol, summarize(protocol)
 
 
 def _check_pulse_train(existing: Subject, subject_file: Path, protocol: Protocol) -> None:
@@ -120,7 +134,7 @@ def prepare_identify(subject_id: str, protocol_path: str | Path | None = None, p
     if seed is None:
         seed = secrets.randbelow(2**31)
     return PreparedSession(subject_id, protocol, plant, plant_path, existing, rig_config, limits, int(seed),
-                           subjects_dir, results_dir)
+                           subjects_dir, results_dir, person_max)
 
 
 def _provenance(results_path: Path, protocol: Protocol, fits: dict) -> dict:
@@ -175,18 +189,17 @@ def refit_session(results_path: str | Path, subjects_dir: str | Path = "subjects
                              text=attrs["protocol_text"])
     snapshot = attrs.get("subject_snapshot") or ""
     existing = load_subject(f"{path}:subject_snapshot", require_model=False, text=snapshot) if snapshot else None
-    rig = attrs.get("rig") or {}
-    calibration = Calibration(counts_per_rev=int(rig.get("counts_per_rev", 4096)), zero_counts=0,
-                              lever_m=float(rig.get("lever_m", 0.30)))
+    missing = [k for k in ("calibration", "person_max_mA") if k not in attrs]
+    if missing:
+        raise InputError(f"{path}: the session file does not record {', '.join(missing)} (an older fesrun wrote it)")
+    calibration = Calibration(**attrs["calibration"])
     ident = Identification(base=existing)
     for group, step in session.steps.items():
         if step.attrs.get("status") != "complete":
             continue                        # a step cut short by the stop: its fit would mislead
         ident.add_step(StepSamples.from_columns(group, step.attrs, step.columns, calibration))
     ident.refine()
-    person_max = existing.stimulation.max_mA if existing is not None else float(
-        (attrs.get("limits") or {}).get("max_mA", protocol.stimulation["max_mA"]))
-    subject = _identified_subject(ident, subject_id, existing, person_max, protocol, path)
+    subject = _identified_subject(ident, subject_id, existing, float(attrs["person_max_mA"]), protocol, path)
     subject_path = save_subject(subject, Path(subjects_dir) / f"{subject_id}.yaml")
     plant = load_subject(f"{path}:plant", text=attrs["plant"]) if attrs.get("plant") else None
     return IdentifyOutcome(subject=subject, subject_path=subject_path, results_path=path, fits=ident.fits,
@@ -228,9 +241,11 @@ def run_identify(prepared: PreparedSession, realtime: bool = False, progress: Pr
         "rig": {"kind": "sim", **p.rig_config.as_dict()}, "plant_path": str(p.plant_path),
         "plant": subject_text(p.plant), "seed": p.seed, "realtime": realtime,
         "limits": {"max_mA": p.limits.max_mA, "slew_mA_per_s": p.limits.slew_mA_per_s},
+        "person_max_mA": p.person_max_mA,
     }
     rig = make_sim_rig(p.plant, p.rig_config, p.limits, p.seed, realtime)
     check_rig(rig)
+    attrs["calibration"] = asdict(rig.calibration)
     store = SessionStore.create(p.results_dir, p.subject_id, "identify", attrs)
     stim_settings = protocol.stimulation
     runner = Runner(rig, store, stim_settings["channel"], stim_settings["pulse_width_us"], protocol.sample_rate_Hz,
@@ -253,8 +268,7 @@ def run_identify(prepared: PreparedSession, realtime: bool = False, progress: Pr
                 store.write_fit(group, fit.as_record())
             for group, fit in ident.alternatives.items():
                 store.write_fit(f"alternative_{group}", fit.as_record())
-            subject = _identified_subject(ident, p.subject_id, p.existing, p.plant.stimulation.max_mA, protocol,
-                                          store.path)
+            subject = _identified_subject(ident, p.subject_id, p.existing, p.person_max_mA, protocol, store.path)
             store.set_attrs(identified_subject=subject_text(subject))
     except BaseException as exc:
         rig.stimulator.stop()                           # first, whatever happened

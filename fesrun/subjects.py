@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import os
 import tempfile
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import yaml
@@ -29,6 +29,13 @@ from .errors import InputError, SubjectFileError
 from .models import FatigueParams, KneeParams, LegParams
 from .yamlio import Document, Key, check_mapping, load_document
 
+# Unit of every parameter a subject file holds (and of mgl = beta / alpha, fitted by Test 2).
+PARAM_UNITS = {
+    "alpha": "1/(kg m^2)", "beta": "1/s^2", "theta_eq": "rad", "phi0": "rad", "d1": "N m", "d2": "N m s/rad",
+    "d3": "N m", "d4": "1/rad", "d5": "N m", "d6": "1/rad", "c0": "N m", "c1": "N m/rad", "c2": "N m/rad^2",
+    "c3": "s/rad", "c4": "", "mgl": "N m", "Ta": "s", "T_f": "s", "T_r": "s", "mu_min": "",
+    "threshold_mA": "mA", "saturation_mA": "mA",
+}
 _KNEE_HELP = {
     "alpha": "1/J in 1/(kg m^2)", "beta": "m g l_c / J in 1/s^2", "theta_eq": "rad",
     "phi0": "rad", "d1": "N m", "d2": "N m s/rad", "d3": "N m", "d4": "1/rad", "d5": "N m",
@@ -111,10 +118,6 @@ class Subject:
         if self.knee is None or self.Ta is None:
             raise InputError(f"subject {self.id} has no identified knee model yet")
         return LegParams(knee=self.knee, Ta=self.Ta, fatigue=self.fatigue)
-
-    def with_updates(self, **changes) -> "Subject":
-        """Return a copy with ``changes`` applied (dataclasses.replace)."""
-        return replace(self, **changes)
 
 
 def _subject_from_document(doc: Document, require_model: bool) -> Subject:

@@ -16,7 +16,7 @@ import numpy as np
 from .models import current_for_stimulation, normalized_stimulation, simulate
 from .models.knee import (anatomical_angle, relaxed_torque, rest_angle, shank_angle, static_stimulation_for_angle,
                           torque_length)
-from .subjects import Subject
+from .subjects import PARAM_UNITS, Subject
 
 
 @dataclass
@@ -48,11 +48,6 @@ class Comparison:
         raise KeyError(name)
 
 
-_UNITS = {"alpha": "1/(kg m^2)", "d2": "N m s/rad", "c0": "N m", "c1": "N m/rad", "c2": "N m/rad^2",
-          "c3": "s/rad", "Ta": "s", "T_f": "s", "T_r": "s", "mu_min": "", "threshold_mA": "mA",
-          "saturation_mA": "mA", "mgl": "N m"}
-
-
 def predict_angle(s: Subject, t_s, current_mA, phi0_rad: float, mu0: float = 1.0) -> np.ndarray:
     """Return the anatomical angle (rad) subject ``s`` predicts for a current input, from rest at ``phi0_rad``."""
     st = s.stimulation
@@ -76,7 +71,7 @@ def compare(identified: Subject, plant: Subject) -> Comparison:
         fi, fp = identified.fatigue, plant.fatigue
         pairs += [("fatigue", "T_f", fi.T_f, fp.T_f), ("fatigue", "T_r", fi.T_r, fp.T_r),
                   ("fatigue", "mu_min", fi.mu_min, fp.mu_min)]
-    c.rows = [(g, n, _UNITS.get(n, ""), float(a), float(b)) for g, n, a, b in pairs]
+    c.rows = [(g, n, PARAM_UNITS.get(n, ""), float(a), float(b)) for g, n, a, b in pairs]
 
     phi = np.radians(np.linspace(0.0, 90.0, 181))
     true_tl = torque_length(phi, kp)

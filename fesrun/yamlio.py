@@ -27,6 +27,7 @@ class Document:
     data: Any
     lines: dict
     error_type: type = InputFileError
+    text: str = ""
 
     def line(self, where: Path_) -> int | None:
         """Return the line of ``where``, or of its closest enclosing value."""
@@ -102,7 +103,7 @@ def load_document(path: str | Path, error_type: type = InputFileError, text: str
     except yaml.constructor.ConstructorError as exc:
         mark = exc.problem_mark
         raise error_type(path, mark.line + 1 if mark else None, f"bad value: {exc.problem}") from None
-    return Document(path=path, data=data, lines=lines, error_type=error_type)
+    return Document(path=path, data=data, lines=lines, error_type=error_type, text=text)
 
 
 def format_path(where: Path_) -> str:

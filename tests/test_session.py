@@ -166,3 +166,15 @@ def test_parameters_of_another_pulse_train_are_refused_before_anything_runs(tmp_
     with pytest.raises(InputError, match="identified with 250 us pulses at 35 Hz, but .* uses 400 us"):
         prepare_identify("P1", protocol_path=protocol, seed=1, subjects_dir=subjects, results_dir=tmp_path / "r")
     assert not (tmp_path / "r").exists()
+
+
+def test_protocol_check_knows_what_the_subject_file_holds(tmp_path):
+    from fesrun.errors import ProtocolFileError
+    from fesrun.session import check_protocol
+    protocol = tmp_path / "fatigue.yaml"
+    protocol.write_text("name: fatigue only\nsteps:\n  - fatigue: {potentiation_trains: 2, fatigue_s: 30, "
+                        "recovery_trains: 3}\n")
+    with pytest.raises(ProtocolFileError, match="no earlier threshold_ramp step"):
+        check_protocol(protocol)
+    checked, summary = check_protocol(protocol, find_virtual_subject("P1"))
+    assert checked.steps[0].kind == "fatigue" and summary.duration_s == pytest.approx(3 + 2 * 11 + 30 + 3 * 10)

@@ -7,7 +7,10 @@ from scipy.optimize import least_squares
 
 from ..errors import FitError
 from ..models import FatigueParams, activation_response, fitness_response, normalized_stimulation
-from .result import FitResult, rms
+from .result import FitResult, rms, warn_at_bounds
+
+# Search ranges of the fatigue parameters: T_f, T_r in s, mu_min dimensionless.
+FATIGUE_BOUNDS = {"T_f": (0.5, 5000.0), "T_r": (1.0, 20000.0), "mu_min": (0.0, 0.99)}
 
 
 def fit_fatigue_ode(t_s, applied_mA, fit_index, active_torque_Nm, threshold_mA: float, saturation_mA: float,
@@ -57,14 +60,19 @@ def fit_fatigue_ode(t_s, applied_mA, fit_index, active_torque_Nm, threshold_mA: 
         return x[3] * a_fit * mu[idx]
 
     x0 = np.array([np.log(start.T_f), np.log(start.T_r), np.clip(start.mu_min, 0.0, 0.95), F0])
-    lo = [np.log(0.5), np.log(1.0), 0.0, 0.0]
-    hi = [np.log(5000.0), np.log(20000.0), 0.99, 10.0 * max(F0, 1.0)]
+    b = FATIGUE_BOUNDS
+    lo = [np.log(b["T_f"][0]), np.log(b["T_r"][0]), b["mu_min"][0], 0.0]
+    hi = [np.log(b["T_f"][1]), np.log(b["T_r"][1]), b["mu_min"][1], 10.0 * max(F0, 1.0)]
     x0 = np.clip(x0, np.array(lo) + 1e-9, np.array(hi) - 1e-9)
     sol = least_squares(lambda x: model(x) - y, x0, bounds=(lo, hi), x_scale=[0.1, 0.1, 0.05, 0.05 * F0])
     T_f, T_r, mu_min, F = float(np.exp(sol.x[0])), float(np.exp(sol.x[1])), float(sol.x[2]), float(sol.x[3])
     result = FitResult(group="fatigue", params={"T_f": T_f, "T_r": T_r, "mu_min": mu_min},
                        rms=rms(sol.fun), rms_unit="N m", method="eq. 3.6 over the whole session record",
                        success=bool(sol.success), message=str(sol.message), extra={"peak_torque_Nm": F})
+    # mu_min = 0 is a physical edge (Table 6.1), not a search artefact: only its upper bound warns
+    warn_at_bounds(result, {"T_f": T_f, "T_r": T_r}, {"T_f": FATIGUE_BOUNDS["T_f"], "T_r": FATIGUE_BOUNDS["T_r"]})
+    if mu_min >= FATIGUE_BOUNDS["mu_min"][1] - 1e-3:
+        result.warnings.append(f"mu_min = {mu_min:.3g} is at its upper bound: the record shows no fatigue")
     return result
 
 

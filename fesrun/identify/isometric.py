@@ -39,14 +39,14 @@ def contractions(knee_rad, torque_Nm, segment, phase, phase_names) -> list[Contr
 
 
 def fit_activation(t_s, applied_mA, torque_Nm, parts: list[Contraction], threshold_mA: float,
-                   saturation_mA: float, mu=None) -> FitResult:
+                   saturation_mA: float) -> FitResult:
     r"""Fit the activation time constant :math:`T_a` of eq. 2.6 to isometric contractions.
 
-    Each contraction's torque above its baseline is modelled as :math:`K_i\,a(t)\,\mu(t)/\mu_i`,
-    with :math:`a` the exact response of eq. 2.6 to the *applied* current (so a slew-limited or
-    quantised step is no problem; ERRATA: the step response is :math:`1 - e^{-t/T_a}`), and
-    :math:`\mu/\mu_i` the fatigue within the contraction when ``mu`` is known. The amplitudes
-    :math:`K_i` are linear and solved exactly for each trial :math:`T_a` (variable projection).
+    Each contraction's torque above its baseline is modelled as :math:`K_i\,a(t)`, with :math:`a`
+    the exact response of eq. 2.6 to the *applied* current (so a slew-limited or quantised step is
+    no problem; ERRATA: the step response is :math:`1 - e^{-t/T_a}`). The amplitudes :math:`K_i`
+    are linear and solved exactly for each trial :math:`T_a` (variable projection). Fatigue within
+    and between contractions is accounted for by pass 2 (:mod:`fesrun.identify.joint`).
 
     Parameters
     ----------
@@ -55,14 +55,12 @@ def fit_activation(t_s, applied_mA, torque_Nm, parts: list[Contraction], thresho
     parts : list of Contraction
     threshold_mA, saturation_mA : float
         Recruitment (Test 1).
-    mu : ndarray (n,), optional
-        Fitness at each sample (from the fatigue model); 1 when not given.
 
     Returns
     -------
     FitResult
         ``Ta`` in s; RMS of the normalised torque (as Table 2.1's "activation fit RMS");
-        ``extra["amplitudes_Nm"]``: :math:`K_i`, and ``extra["fitness_at_train"]``: :math:`\mu_i`.
+        ``extra["amplitudes_Nm"]``: :math:`K_i`, the full-activation torque of each contraction.
     """
     u = normalized_stimulation(np.asarray(applied_mA, float), threshold_mA, saturation_mA)
     t_s, torque = np.asarray(t_s, float), np.asarray(torque_Nm, float)
@@ -70,14 +68,12 @@ def fit_activation(t_s, applied_mA, torque_Nm, parts: list[Contraction], thresho
     for c in parts:
         idx = c.index
         dt = np.diff(t_s[idx], append=t_s[idx[-1]] + (t_s[idx[-1]] - t_s[idx[-2]]))
-        rel = np.ones(idx.size) if mu is None else mu[idx] / mu[idx[c.train][0]]
-        pieces.append((u[idx], dt, torque[idx] - c.baseline_Nm, rel))
+        pieces.append((u[idx], dt, torque[idx] - c.baseline_Nm))
 
     def project(Ta):
         residuals, amplitudes, normalised = [], [], []
-        for ui, dt, y, rel in pieces:
-            a, _ = activation_response(ui, dt, Ta)
-            g = a * rel
+        for ui, dt, y in pieces:
+            g, _ = activation_response(ui, dt, Ta)
             K = float(g @ y / (g @ g))
             amplitudes.append(K)
             residuals.append(y - K * g)
@@ -92,12 +88,10 @@ def fit_activation(t_s, applied_mA, torque_Nm, parts: list[Contraction], thresho
                           options={"xatol": 1e-5})
     Ta = float(np.exp(sol.x))
     _, amplitudes, normalised = project(Ta)
-    fitness = [1.0 if mu is None else float(mu[c.index[c.train][0]]) for c in parts]
     result = FitResult(group="activation", params={"Ta": Ta}, rms=rms(normalised), rms_unit="",
                        method="eq. 2.6 response to the applied current, variable projection",
                        success=bool(sol.success), message=str(getattr(sol, "message", "")),
-                       extra={"amplitudes_Nm": amplitudes, "fitness_at_train": fitness,
-                              "knee_rad": [c.knee_rad for c in parts]})
+                       extra={"amplitudes_Nm": amplitudes, "knee_rad": [c.knee_rad for c in parts]})
     if Ta < 0.004 or Ta > 2.9:
         result.warnings.append(f"Ta = {Ta:.3g} s is at the edge of the search range")
     return result
@@ -113,8 +107,8 @@ def fit_torque_length(knee_rad, peak_torque_Nm) -> FitResult:
     knee_rad : ndarray (n,)
         Contraction angles, rad.
     peak_torque_Nm : ndarray (n,)
-        Unfatigued full-activation torque at each angle, N m: ``K_i / mu_i`` from
-        :func:`fit_activation` (its activation already carries the normalised stimulation).
+        Full-activation torque at each angle, N m: ``K_i`` of :func:`fit_activation` (its
+        activation already carries the normalised stimulation), or pass 2's amplitudes.
 
     Returns
     -------

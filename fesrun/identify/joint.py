@@ -21,7 +21,10 @@ from scipy.optimize import least_squares
 
 from ..errors import FitError
 from ..models import FatigueParams, activation_response, fitness_response, normalized_stimulation
-from .result import FitResult, rms
+from .fatigue import FATIGUE_BOUNDS
+from .result import FitResult, rms, warn_at_bounds
+
+TA_BOUNDS = (0.003, 3.0)   # activation time constant search range, s
 
 SHARED = ("threshold_mA", "saturation_mA", "Ta", "T_f", "T_r", "mu_min")
 
@@ -115,7 +118,9 @@ def fit_isometric_joint(t_s, applied_mA, records: list[IsometricRecord], init: d
 
     gap = max(init["saturation_mA"] - init["threshold_mA"], 1.0)
     tail = [np.log(init["Ta"]), np.log(init["T_f"]), np.log(init["T_r"]), np.clip(init["mu_min"], 0.0, 0.95)]
-    tail_lo, tail_hi = [np.log(0.003), np.log(0.5), np.log(1.0), 0.0], [np.log(3.0), np.log(5000.0), np.log(2e4), 0.99]
+    fb = FATIGUE_BOUNDS
+    tail_lo = [np.log(TA_BOUNDS[0]), np.log(fb["T_f"][0]), np.log(fb["T_r"][0]), fb["mu_min"][0]]
+    tail_hi = [np.log(TA_BOUNDS[1]), np.log(fb["T_f"][1]), np.log(fb["T_r"][1]), fb["mu_min"][1]]
     tail_scale = [0.05, 0.05, 0.05, 0.02]
     if fix_recruitment:
         x0, lo, hi, scale = tail, tail_lo, tail_hi, tail_scale
@@ -128,7 +133,7 @@ def fit_isometric_joint(t_s, applied_mA, records: list[IsometricRecord], init: d
     sol = least_squares(residual, x0, bounds=(lo, hi), x_scale=scale, diff_step=1e-6)
     it, is_, Ta, T_f, T_r, mu_min = unpack(sol.x)
     residuals, amplitudes = project(sol.x)
-    return FitResult(group="isometric_joint",
+    result = FitResult(group="isometric_joint",
                      params=dict(zip(SHARED, (float(it), float(is_), float(Ta), float(T_f), float(T_r),
                                               float(mu_min))))
                      if not fix_recruitment else
@@ -139,3 +144,8 @@ def fit_isometric_joint(t_s, applied_mA, records: list[IsometricRecord], init: d
                      extra={"amplitudes_Nm": {r.name: F for r, F in zip(records, amplitudes)},
                             "record_rms": {r.name: rms(res) for r, res in zip(records, residuals)},
                             "knee_rad": {r.name: r.knee_rad for r in records}})
+    warn_at_bounds(result, {"Ta": Ta, "T_f": T_f, "T_r": T_r},
+                   {"Ta": TA_BOUNDS, "T_f": FATIGUE_BOUNDS["T_f"], "T_r": FATIGUE_BOUNDS["T_r"]})
+    if mu_min >= FATIGUE_BOUNDS["mu_min"][1] - 1e-3:
+        result.warnings.append(f"mu_min = {mu_min:.3g} is at its upper bound: the records show no fatigue")
+    return result

@@ -104,6 +104,7 @@ class Identification:
     fits: dict = field(default_factory=dict)        # group -> FitResult (the value in force)
     alternatives: dict = field(default_factory=dict)  # group -> FitResult of a non-default method
     values: dict = field(default_factory=dict)
+    _timeline: tuple | None = field(default=None, repr=False)
 
     def __post_init__(self):
         b = self.base
@@ -173,28 +174,24 @@ class Identification:
         self.values.update(fit.params)
         return fit
 
-    def _fit_threshold_ramp(self, step: StepSamples, mu=None) -> list[FitResult]:
+    def _fit_threshold_ramp(self, step: StepSamples) -> list[FitResult]:
         torques, _, noise, windows = train_torques(step.t_s, step.torque_Nm, step.segment, step.phase,
-                                                   step.phase_names, step.params["average_last_s"], mu)
+                                                   step.phase_names, step.params["average_last_s"])
         currents = np.array([np.mean(step.applied_mA[w]) for w in windows])
         fit = fit_recruitment(currents, torques, noise)
         fit.extra["knee_deg"] = step.params["knee_deg"]
-        fit.method += "" if mu is None else ", fatigue removed"
         return [self._accept(fit, step)]
 
     def _fit_push_pull(self, step: StepSamples) -> list[FitResult]:
         angles, torques = hold_points(step.knee_rad, step.torque_Nm, step.segment, step.phase, step.phase_names)
         return [self._accept(fit_passive(angles, torques), step)]
 
-    def _fit_isometric(self, step: StepSamples, mu=None) -> list[FitResult]:
+    def _fit_isometric(self, step: StepSamples) -> list[FitResult]:
         self._require(step, "threshold_mA", "saturation_mA")
         parts = contractions(step.knee_rad, step.torque_Nm, step.segment, step.phase, step.phase_names)
         act = fit_activation(step.t_s, step.applied_mA, step.torque_Nm, parts, self.values["threshold_mA"],
-                             self.values["saturation_mA"], mu)
-        if mu is not None:
-            act.method += ", fatigue removed"
-        peaks = np.array(act.extra["amplitudes_Nm"]) / np.array(act.extra["fitness_at_train"])
-        tl = fit_torque_length(act.extra["knee_rad"], peaks)
+                             self.values["saturation_mA"])
+        tl = fit_torque_length(act.extra["knee_rad"], act.extra["amplitudes_Nm"])
         return [self._accept(act, step), self._accept(tl, step)]
 
     def _fit_pendulum(self, step: StepSamples) -> list[FitResult]:
@@ -252,6 +249,8 @@ class Identification:
         After each step's last sample a zero-current sample is added one interval later: the
         runner switches stimulation off between steps.
         """
+        if self._timeline is not None and self._timeline[0] == len(self.steps):
+            return self._timeline[1]
         times, currents, offsets, n = [], [], [], 0
         for s in self.steps:
             offsets.append(n)
@@ -259,7 +258,9 @@ class Identification:
             times += [s.t_s, [s.t_s[-1] + dt]]
             currents += [s.applied_mA, [0.0]]
             n += s.t_s.size + 1
-        return np.concatenate(times), np.concatenate(currents), offsets
+        result = (np.concatenate(times), np.concatenate(currents), offsets)
+        self._timeline = (len(self.steps), result)      # steps are only ever appended
+        return result
 
     def session_fitness(self) -> list[np.ndarray]:
         """Return the fitness at every sample of every step, from a rested start, by the fitted model."""
@@ -335,6 +336,10 @@ class Identification:
         fat = FitResult("fatigue", {k: joint.params[k] for k in ("T_f", "T_r", "mu_min")}, rec_rms["fatigue"], "N m",
                         method, extra={**self.fits["fatigue"].extra, "peak_torque_Nm": amps["fatigue"]})
         self._accept(fat, steps)
+        for group in ("activation", "fatigue"):          # the joint fit's warnings, to the group they concern
+            if group in self.fits:
+                names = self.fits[group].params
+                self.fits[group].warnings += [w for w in joint.warnings if w.split(" ", 1)[0] in names]
         if sine is not None:
             mu0 = float(self.session_fitness()[self.steps.index(sine)][sine.mask("stimulate")][0])
             self._fit_sinusoid(sine, mu0=mu0, with_fatigue=True)

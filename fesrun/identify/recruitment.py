@@ -10,14 +10,14 @@ from ..models import normalized_stimulation
 from .result import FitResult, rms
 
 
-def train_torques(t_s, torque_Nm, segment, phase, phase_names, average_last_s: float, mu=None,
-                  settle_s: float = 1.0):
+def train_torques(t_s, torque_Nm, segment, phase, phase_names, average_last_s: float,
+                  settle_s: float = 1.0) -> tuple[np.ndarray, float, float, list]:
     """Return per-train mean torques above baseline, and the load-cell noise.
 
     The baseline and the noise come from the lead rest before the first train (after
     ``settle_s``, when the arm has reached its angle); each train's torque is the mean over its
-    last ``average_last_s`` seconds, as in the source, divided by the mean fitness there when
-    ``mu`` is given.
+    last ``average_last_s`` seconds, as in the source. (Fatigue during the ramp is accounted for
+    by pass 2, :mod:`fesrun.identify.joint`.)
 
     Returns
     -------
@@ -43,10 +43,7 @@ def train_torques(t_s, torque_Nm, segment, phase, phase_names, average_last_s: f
         idx = np.flatnonzero((segment == i) & (phase == train_phase))
         idx = idx[t_s[idx] > t_s[idx[-1]] - average_last_s + 1e-9]
         windows.append(idx)
-        value = np.mean(torque[idx]) - baseline
-        if mu is not None:
-            value /= np.mean(mu[idx])
-        torques[i] = value
+        torques[i] = np.mean(torque[idx]) - baseline
     return torques, baseline, noise, windows
 
 

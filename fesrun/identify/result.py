@@ -66,3 +66,18 @@ def rms(residual) -> float:
     import numpy as np
     r = np.asarray(residual, dtype=float)
     return float(np.sqrt(np.mean(r * r))) if r.size else float("nan")
+
+
+def warn_at_bounds(fit: FitResult, values: dict, bounds: dict) -> None:
+    """Add a warning to ``fit`` for each value within 0.1 % (of the range) of its search bound.
+
+    A value at its bound is where the optimiser stopped, not what the data say: the record may
+    not hold the information (a plant without fatigue, a protocol too short to fatigue it).
+    """
+    for name, value in values.items():
+        lo, hi = bounds[name]
+        span = hi - lo
+        if value <= lo + 1e-3 * span or value >= hi - 1e-3 * span:
+            edge = "lower" if value <= lo + 1e-3 * span else "upper"
+            fit.warnings.append(f"{name} = {value:.4g} is at the {edge} bound of its search range "
+                                f"[{lo:g}, {hi:g}]: the record does not pin it")

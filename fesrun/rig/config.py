@@ -52,18 +52,69 @@ class SimRigConfig:
         return asdict(self)
 
 
+_DEFAULT = SimRigConfig()
 RIG_KEYS = [
     Key("kind", "str", default="sim", choices=("sim",), help="only the simulator exists so far"),
-    Key("counts_per_rev", "int", default=4096, lo=4, help="encoder counts per revolution"),
-    Key("lever_m", "number", default=0.30, lo=0.01, hi=2.0, help="knee axis to load cell, m"),
-    Key("load_cell_noise_N", "number", default=0.5, lo=0.0, hi=100.0, help="load-cell noise sigma, N"),
-    Key("current_resolution_mA", "number", default=1.0, lo=0.0, hi=10.0, help="stimulator current step, mA"),
-    Key("ceiling_mA", "number", default=100.0, lo=0.0, lo_open=True, hi=130.0, help="absolute current ceiling, mA"),
-    Key("slew_mA_per_s", "number", default=2000.0, lo=1.0, hi=1e6, help="fastest current rise, mA/s"),
-    Key("substep_s", "number", default=1e-3, lo=1e-6, hi=1e-3, help="plant RK4 step, s (at most 1 ms)"),
-    Key("fixture_speed_deg_s", "number", default=90.0, lo=1.0, hi=1000.0, help="arm speed when moving, deg/s"),
-    Key("quadriceps_channel", "int", default=1, lo=1, hi=8, help="channel of the quadriceps electrodes"),
-    Key("channels", "int", default=8, lo=1, hi=8, help="stimulator channels"),
+    Key("counts_per_rev", "int", default=_DEFAULT.counts_per_rev, lo=4, help="encoder counts per revolution"),
+    Key("lever_m", "number", default=_DEFAULT.lever_m, lo=0.01, hi=2.0, help="knee axis to load cell, m"),
+    Key(
+        "load_cell_noise_N",
+        "number",
+        default=_DEFAULT.load_cell_noise_N,
+        lo=0.0,
+        hi=100.0,
+        help="load-cell noise sigma, N",
+    ),
+    Key(
+        "current_resolution_mA",
+        "number",
+        default=_DEFAULT.current_resolution_mA,
+        lo=0.0,
+        hi=10.0,
+        help="stimulator current step, mA",
+    ),
+    Key(
+        "ceiling_mA",
+        "number",
+        default=_DEFAULT.ceiling_mA,
+        lo=0.0,
+        lo_open=True,
+        hi=130.0,
+        help="absolute current ceiling, mA",
+    ),
+    Key(
+        "slew_mA_per_s",
+        "number",
+        default=_DEFAULT.slew_mA_per_s,
+        lo=1.0,
+        hi=1e6,
+        help="fastest current rise, mA/s",
+    ),
+    Key(
+        "substep_s",
+        "number",
+        default=_DEFAULT.substep_s,
+        lo=1e-6,
+        hi=1e-3,
+        help="plant RK4 step, s (at most 1 ms)",
+    ),
+    Key(
+        "fixture_speed_deg_s",
+        "number",
+        default=_DEFAULT.fixture_speed_deg_s,
+        lo=1.0,
+        hi=1000.0,
+        help="arm speed when moving, deg/s",
+    ),
+    Key(
+        "quadriceps_channel",
+        "int",
+        default=_DEFAULT.quadriceps_channel,
+        lo=1,
+        hi=8,
+        help="channel of the quadriceps electrodes",
+    ),
+    Key("channels", "int", default=_DEFAULT.channels, lo=1, hi=8, help="stimulator channels"),
 ]
 
 
@@ -75,6 +126,8 @@ def load_rig_config(path: str | Path | None) -> SimRigConfig:
     values = check_mapping(doc, (), doc.data, RIG_KEYS)
     values.pop("kind")
     if values["quadriceps_channel"] > values["channels"]:
-        doc.fail(("quadriceps_channel",), f"quadriceps_channel = {values['quadriceps_channel']} "
-                                          f"is above channels = {values['channels']}")
+        doc.fail(
+            ("quadriceps_channel",),
+            f"quadriceps_channel = {values['quadriceps_channel']} is above channels = {values['channels']}",
+        )
     return SimRigConfig(**values)

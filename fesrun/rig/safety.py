@@ -96,7 +96,7 @@ class SafeStimulator:
             quantised = round(current / res) * res
             if quantised > cap + 1e-9:
                 quantised -= res          # never round over the ceiling or the slew cap
-            current = min(max(quantised, 0.0), cap) if quantised > cap else max(quantised, 0.0)
+            current = min(max(quantised, 0.0), cap)
         return float(current), reason
 
     def set_pulses(self, channel: int, current_mA: float, pulse_width_us: float) -> float:

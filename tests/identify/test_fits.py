@@ -8,7 +8,7 @@ import pytest
 from fesrun.errors import FitError
 from fesrun.identify import fit_activation, fit_fatigue_ode, fit_passive, fit_recruitment, fit_torque_length
 from fesrun.identify.isometric import Contraction
-from fesrun.identify.passive import static_torque
+from fesrun.models.knee import gravity_torque, passive_torque
 from fesrun.models import FatigueParams, activation_response, fitness_response, normalized_stimulation
 from fesrun.subjects import find_virtual_subject, load_subject
 
@@ -37,10 +37,14 @@ def test_recruitment_without_any_contraction_is_a_fit_error():
 def test_passive_fit_recovers_the_static_torque(name):
     k = load_subject(find_virtual_subject(name)).knee
     phi = np.radians([0, 2.5, 5, 10, 20, 30, 40, 50, 60, 70, 80, 85, 90, 95])
-    truth = static_torque(phi, k.mgl, k.d1, k.phi0, k.d3, k.d4, k.d5, k.d6)
+    # the truth from the model's own functions, not from the fit's parametrisation
+    truth = passive_torque(phi, 0.0, k) + gravity_torque(phi, k)
     fit = fit_passive(phi, truth + np.random.default_rng(3).normal(0, 0.01, phi.size))
     grid = np.radians(np.linspace(5, 75, 141))
-    error = static_torque(grid, **fit.params) - static_torque(grid, k.mgl, k.d1, k.phi0, k.d3, k.d4, k.d5, k.d6)
+    f = fit.params
+    fitted = (f["d1"] * (grid - f["phi0"]) + f["d3"] * np.exp(f["d4"] * grid) - f["d5"] * np.exp(f["d6"] * grid)
+              - f["mgl"] * np.cos(grid))                                  # eq. 2.2 at rest, minus gravity
+    error = fitted - (passive_torque(grid, 0.0, k) + gravity_torque(grid, k))
     assert np.max(np.abs(error)) < 0.1
 
 
