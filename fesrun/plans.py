@@ -149,7 +149,7 @@ def _sinusoid(p: dict, b: _Builder, ctx, dry) -> dict:
     b.add(p["settle_s"], "settle", 0.0, FREE)
     n = b.samples(p["period_s"] * p["periods"])
     t = np.arange(n) / b.rate
-    shape = 0.5 * (1.0 - np.cos(2.0 * math.pi * t / p["period_s"]))     # 0 -> 1 -> 0 each period
+    shape = sinusoid_shape(t, p["period_s"])
     notes: dict = {}
     if p["current_mA"] is not None:
         low, high = p["current_mA"]
@@ -170,6 +170,11 @@ def _sinusoid(p: dict, b: _Builder, ctx, dry) -> dict:
         notes.update(u_low=u_low, u_high=u_high, low_mA=float(current.min()), high_mA=float(current.max()))
     b.add(p["period_s"] * p["periods"], "stimulate", current, FREE, 0)
     return notes
+
+
+def sinusoid_shape(t_s: np.ndarray, period_s: float) -> np.ndarray:
+    """Return Test 5's stimulation shape, 0 -> 1 -> 0 once per period (a raised cosine), at times ``t_s``."""
+    return 0.5 * (1.0 - np.cos(2.0 * math.pi * np.asarray(t_s) / period_s))
 
 
 def _fatigue(p: dict, b: _Builder, ctx, dry) -> dict:

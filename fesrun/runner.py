@@ -20,7 +20,7 @@ import signal
 import threading
 import time
 from contextlib import contextmanager
-from typing import Callable
+from typing import Callable, Iterator
 
 from .errors import DeadlineError, DeviceError
 from .plans import StepPlan
@@ -43,7 +43,9 @@ class Runner:
     channel : int
         Stimulator channel of the quadriceps.
     pulse_width_us : float
+        Pulse width of every command, us.
     sample_rate_Hz : float
+        Rate of the loop, Hz.
     progress : callable, optional
         Called about 10 times a second of wall time with ``(step, done_s, total_s)``.
     max_late_samples : int
@@ -131,7 +133,7 @@ def _same_lock(a: float, b: float) -> bool:
 
 
 @contextmanager
-def sigterm_as_interrupt():
+def sigterm_as_interrupt() -> Iterator[None]:
     """Turn SIGTERM into KeyboardInterrupt for the block, so a killed run stops stimulation first."""
     if threading.current_thread() is not threading.main_thread():
         yield

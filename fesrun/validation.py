@@ -16,6 +16,7 @@ import numpy as np
 from .models import current_for_stimulation, normalized_stimulation, simulate
 from .models.knee import (anatomical_angle, relaxed_torque, rest_angle, shank_angle, static_stimulation_for_angle,
                           torque_length)
+from .plans import sinusoid_shape
 from .subjects import PARAM_UNITS, Subject
 
 
@@ -88,7 +89,7 @@ def compare(identified: Subject, plant: Subject) -> Comparison:
     t = np.arange(0.0, period * periods, 0.01)
     u_low = float(np.clip(static_stimulation_for_angle(math.radians(70.0), kp), 0.0, 1.0))
     u_high = float(np.clip(static_stimulation_for_angle(math.radians(10.0), kp), 0.0, 1.0))
-    u = u_low + (u_high - u_low) * 0.5 * (1.0 - np.cos(2.0 * math.pi * t / period))
+    u = u_low + (u_high - u_low) * sinusoid_shape(t, period)
     current = current_for_stimulation(u, plant.stimulation.threshold_mA, plant.stimulation.saturation_mA)
     rest = rest_angle(plant.knee)
     c.sinusoid_rms_deg = _rms_deg(predict_angle(identified, t, current, rest), predict_angle(plant, t, current, rest))

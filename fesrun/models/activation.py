@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from .knee import ArrayLike
 from .recurrence import solve_linear_recurrence
 
 
-def normalized_stimulation(current_mA, threshold_mA: float, saturation_mA: float):
+def normalized_stimulation(current_mA: ArrayLike, threshold_mA: float, saturation_mA: float) -> ArrayLike:
     r"""Return the normalised stimulation of eq. 2.7 as corrected by ERRATA.
 
     .. math:: u = \operatorname{clip}\left(\frac{I - I_t}{I_s - I_t}, 0, 1\right)
@@ -31,7 +32,7 @@ def normalized_stimulation(current_mA, threshold_mA: float, saturation_mA: float
     return float(u) if u.ndim == 0 else u
 
 
-def current_for_stimulation(u, threshold_mA: float, saturation_mA: float):
+def current_for_stimulation(u: ArrayLike, threshold_mA: float, saturation_mA: float) -> ArrayLike:
     r"""Return the current in mA for a normalised stimulation ``u`` (eq. 4.5, ERRATA).
 
     :math:`I = I_t + u (I_s - I_t)` for ``u > 0`` and ``I = 0`` for ``u = 0``: no sub-threshold
@@ -42,12 +43,12 @@ def current_for_stimulation(u, threshold_mA: float, saturation_mA: float):
     return float(current) if current.ndim == 0 else current
 
 
-def activation_rate(u, a, Ta: float):
+def activation_rate(u: ArrayLike, a: ArrayLike, Ta: float) -> ArrayLike:
     r"""Return :math:`\dot a = (u - a)/T_a` of eq. 2.6 in 1/s (``Ta`` in s)."""
     return (u - a) / Ta
 
 
-def activation_response(u, dt_s, Ta: float, a0: float = 0.0):
+def activation_response(u: np.ndarray, dt_s: ArrayLike, Ta: float, a0: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     r"""Return the activation at each sample and its mean over each interval, for a held input.
 
     Eq. 2.6 solved exactly for a zero-order-hold input: :math:`u_k` applied on

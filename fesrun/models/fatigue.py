@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .knee import ArrayLike
 from .recurrence import solve_linear_recurrence
 
 
@@ -28,7 +29,7 @@ class FatigueParams:
     mu_min: float
 
 
-def fatigue_rate(a, mu, p: FatigueParams):
+def fatigue_rate(a: ArrayLike, mu: ArrayLike, p: FatigueParams) -> ArrayLike:
     r"""Return :math:`\dot\mu` of eq. 3.6 in 1/s.
 
     .. math:: \dot\mu = \frac{(\mu_{min} - \mu)\,a}{T_f} + \frac{(1 - \mu)(1 - a)}{T_r}
@@ -38,7 +39,7 @@ def fatigue_rate(a, mu, p: FatigueParams):
     return (p.mu_min - mu) * a / p.T_f + (1.0 - mu) * (1.0 - a) / p.T_r
 
 
-def fitness_response(a_mean, dt_s, p: FatigueParams, mu0: float = 1.0):
+def fitness_response(a_mean: np.ndarray, dt_s: ArrayLike, p: FatigueParams, mu0: float = 1.0) -> np.ndarray:
     r"""Return the fitness :math:`\mu` at each sample for a sampled activation history.
 
     Over each interval eq. 3.6 is linear in :math:`\mu` with rate

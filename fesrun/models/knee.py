@@ -21,8 +21,10 @@ eq. 2.1, 5.1, 6.1 and 6.7 print other signs. With Table 2.1's participant 1 the 
 rests near ``theta = -18.5 deg`` (``phi = 84.7 deg``), as ERRATA "Passive rest angle" says.
 
 Every function takes floats or numpy arrays. The ``ops`` argument picks the maths module:
-:data:`NUMPY` (default, vectorised) or :data:`SCALAR` (Python's ``math``, ~10x faster on floats,
-used by the simulator's inner loop). The physics is written once.
+:data:`NUMPY` (default, vectorised) or :data:`SCALAR` (Python's ``math``, ~10x faster on floats).
+These functions are the reference; the simulator's inner loop uses fast copies of the same
+equations (:func:`fesrun.models.leg.scalar_rhs`, ``rk4_step_muscle``), which the tests hold equal
+to them.
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ from types import SimpleNamespace
 import numpy as np
 
 HALF_PI = 0.5 * math.pi
+ArrayLike = float | np.ndarray    # a value or an array of values
 
 NUMPY = SimpleNamespace(sin=np.sin, cos=np.cos, exp=np.exp, maximum=np.maximum, minimum=np.minimum,
                         where=np.where)
@@ -99,17 +102,17 @@ class KneeParams:
         return [f.name for f in fields(cls)]
 
 
-def anatomical_angle(theta, theta_eq: float):
+def anatomical_angle(theta: ArrayLike, theta_eq: float) -> ArrayLike:
     r"""Return the anatomical knee angle :math:`\phi = \pi/2 - \theta - \theta_{eq}` in rad."""
     return HALF_PI - theta - theta_eq
 
 
-def shank_angle(phi, theta_eq: float):
+def shank_angle(phi: ArrayLike, theta_eq: float) -> ArrayLike:
     r"""Return the eq. 4.6 shank angle :math:`\theta = \pi/2 - \phi - \theta_{eq}` in rad."""
     return HALF_PI - phi - theta_eq
 
 
-def passive_torque(phi, phi_dot, p: KneeParams, ops=NUMPY):
+def passive_torque(phi: ArrayLike, phi_dot: ArrayLike, p: KneeParams, ops=NUMPY) -> ArrayLike:
     r"""Return the passive knee torque of eq. 2.2 in N m.
 
     .. math:: \tau_p = d_1(\phi - \phi_0) + d_2\dot\phi + d_3 e^{d_4\phi} - d_5 e^{d_6\phi}
@@ -134,22 +137,22 @@ def passive_torque(phi, phi_dot, p: KneeParams, ops=NUMPY):
             + p.d3 * ops.exp(p.d4 * phi) - p.d5 * ops.exp(p.d6 * phi))
 
 
-def passive_stiffness(phi, p: KneeParams, ops=NUMPY):
+def passive_stiffness(phi: ArrayLike, p: KneeParams, ops=NUMPY) -> ArrayLike:
     r"""Return :math:`\partial\tau_p/\partial\phi` of eq. 2.2 in N m/rad."""
     return p.d1 + p.d3 * p.d4 * ops.exp(p.d4 * phi) - p.d5 * p.d6 * ops.exp(p.d6 * phi)
 
 
-def torque_length(phi, p: KneeParams):
+def torque_length(phi: ArrayLike, p: KneeParams) -> ArrayLike:
     r"""Return the torque-length relationship of eq. 2.4, :math:`c_2\phi^2 + c_1\phi + c_0`, in N m."""
     return (p.c2 * phi + p.c1) * phi + p.c0
 
 
-def torque_length_slope(phi, p: KneeParams):
+def torque_length_slope(phi: ArrayLike, p: KneeParams) -> ArrayLike:
     r"""Return :math:`d\psi_l/d\phi = 2c_2\phi + c_1` in N m/rad."""
     return 2.0 * p.c2 * phi + p.c1
 
 
-def torque_velocity(phi_dot, p: KneeParams, ops=NUMPY):
+def torque_velocity(phi_dot: ArrayLike, p: KneeParams, ops=NUMPY) -> ArrayLike:
     r"""Return the torque-velocity factor of eq. 2.5 (ERRATA: a function of :math:`\dot\phi`).
 
     .. math:: \psi_v = \min(\max(0,\ 1 + c_3\dot\phi),\ c_4)
@@ -163,14 +166,15 @@ def torque_velocity(phi_dot, p: KneeParams, ops=NUMPY):
     return psi
 
 
-def torque_velocity_slope(phi_dot, p: KneeParams, ops=NUMPY):
+def torque_velocity_slope(phi_dot: ArrayLike, p: KneeParams, ops=NUMPY) -> ArrayLike:
     r"""Return :math:`d\psi_v/d\dot\phi` of eq. 2.5 in s/rad (0 on the clipped branches)."""
     lin = 1.0 + p.c3 * phi_dot
     inside = (lin > 0.0) if p.c4 is None else ((lin > 0.0) & (lin < p.c4))
     return ops.where(inside, p.c3, 0.0)
 
 
-def active_torque(phi, phi_dot, activation, fitness, p: KneeParams, ops=NUMPY):
+def active_torque(phi: ArrayLike, phi_dot: ArrayLike, activation: ArrayLike, fitness: ArrayLike, p: KneeParams,
+                  ops=NUMPY) -> ArrayLike:
     r"""Return the quadriceps torque of eq. 2.3 with fatigue, :math:`\psi_l\psi_v a \mu`, in N m.
 
     ``activation`` and ``fitness`` (the fatigue state :math:`\mu` of eq. 3.6) are in [0, 1].
@@ -179,12 +183,13 @@ def active_torque(phi, phi_dot, activation, fitness, p: KneeParams, ops=NUMPY):
     return torque_length(phi, p) * torque_velocity(phi_dot, p, ops) * activation * fitness
 
 
-def gravity_torque(phi, p: KneeParams, ops=NUMPY):
+def gravity_torque(phi: ArrayLike, p: KneeParams, ops=NUMPY) -> ArrayLike:
     r"""Return gravity's torque on the shank in the theta direction, :math:`-m g l_c\cos\phi`, in N m."""
     return -p.mgl * ops.cos(phi)
 
 
-def load_cell_torque(phi, phi_dot, activation, fitness, p: KneeParams, phi_ddot=0.0, ops=NUMPY):
+def load_cell_torque(phi: ArrayLike, phi_dot: ArrayLike, activation: ArrayLike, fitness: ArrayLike, p: KneeParams,
+                     phi_ddot: ArrayLike = 0.0, ops=NUMPY) -> ArrayLike:
     r"""Return the torque the shank exerts on a fixture that holds it, in N m, extension positive.
 
     .. math:: \tau_{cell} = \tau_a + \tau_p - m g l_c\cos\phi + J\ddot\phi
@@ -196,7 +201,7 @@ def load_cell_torque(phi, phi_dot, activation, fitness, p: KneeParams, phi_ddot=
             + gravity_torque(phi, p, ops) + phi_ddot / p.alpha)
 
 
-def relaxed_torque(phi, p: KneeParams, ops=NUMPY):
+def relaxed_torque(phi: ArrayLike, p: KneeParams, ops=NUMPY) -> ArrayLike:
     r"""Return the torque the relaxed, still leg exerts at ``phi`` (rad), extension positive, in N m.
 
     .. math:: \tau_p(\phi, 0) - m g l_c\cos\phi
@@ -226,7 +231,7 @@ def rest_angle(p: KneeParams, lo_rad: float = -0.3, hi_rad: float = 2.6) -> floa
     return 0.5 * (a + b)
 
 
-def static_stimulation_for_angle(phi, p: KneeParams, fitness=1.0):
+def static_stimulation_for_angle(phi: ArrayLike, p: KneeParams, fitness: float = 1.0) -> ArrayLike:
     r"""Return the normalised activation that holds the shank still at ``phi`` (rad).
 
     Static balance of the shank equation: :math:`\psi_l a \mu = m g l_c\cos\phi - \tau_p(\phi, 0)`.

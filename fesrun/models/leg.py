@@ -58,11 +58,11 @@ def _rhs(x0, x1, x2, x3, u, p: LegParams, tau_ext, ops):
            + torque_length(phi, k) * torque_velocity(phi_dot, k, ops) * x2 * x3 + tau_ext)
     acc = -k.beta * ops.sin(x0 + k.theta_eq) + k.alpha * tau
     da = (u - x2) / p.Ta
-    dmu = 0.0 * x3 if p.fatigue is None else fatigue_rate(x2, x3, p.fatigue)
+    dmu = 0.0 * x3 if p.fatigue is None else fatigue_rate(x2, x3, p.fatigue)     # 0 shaped like x3
     return x1, acc, da, dmu
 
 
-def rhs(t, x, u, p: LegParams, tau_ext=0.0):
+def rhs(t: float, x, u, p: LegParams, tau_ext=0.0) -> np.ndarray:
     r"""Return :math:`\dot x = f(x, u)` (see module docstring).
 
     Parameters
@@ -85,7 +85,7 @@ def rhs(t, x, u, p: LegParams, tau_ext=0.0):
     return np.array(_rhs(x[0], x[1], x[2], x[3], u, p, tau_ext, NUMPY))
 
 
-def jacobians(t, x, u, p: LegParams):
+def jacobians(t: float, x, u: float, p: LegParams) -> tuple[np.ndarray, np.ndarray]:
     r"""Return the analytic Jacobians :math:`\partial f/\partial x` (4x4) and :math:`\partial f/\partial u` (4x1).
 
     For the NMPC of chapter 4 and the DCA of chapter 6; tested against finite differences.

@@ -50,6 +50,7 @@ class SimPlant:
         self.u = 0.0                 # eq. 2.7 of current_mA
         self.locked = False
         self._move = None            # (t0, phi0, phi1, duration) of the arm's current move
+        self._arm_state = (0.0, 0.0, 0.0)
         self.x = (shank_angle(self.rest_angle(), self.knee.theta_eq), 0.0, 0.0, 1.0)
 
     # -- what the sensors see ----------------------------------------------------------------
@@ -61,7 +62,7 @@ class SimPlant:
         """Return the torque the shank exerts on the locked arm (0 when the arm is free)."""
         if not self.locked:
             return 0.0
-        phi, phi_dot, phi_ddot = self._arm_motion(self.t)
+        phi, phi_dot, phi_ddot = self._arm_state
         return load_cell_torque(phi, phi_dot, self.x[2], self.x[3], self.knee, phi_ddot, SCALAR)
 
     def rest_angle(self) -> float:
@@ -104,7 +105,8 @@ class SimPlant:
         return phi, phi_dot, phi_ddot
 
     def _apply_arm(self, t: float) -> None:
-        phi, phi_dot, _ = self._arm_motion(t)
+        self._arm_state = self._arm_motion(t)          # (phi, phi_dot, phi_ddot), kept for the load cell
+        phi, phi_dot, _ = self._arm_state
         self.x = (shank_angle(phi, self.knee.theta_eq), -phi_dot, self.x[2], self.x[3])
 
     # -- time ----------------------------------------------------------------------------------

@@ -326,7 +326,8 @@ def test_free_plant_matches_simulate_and_solve_ivp(name):
     assert all(r.force_N == 0.0 for r in readings)           # free arm: nothing on the load cell
     u = np.array([u_of_current(c, s) for c in applied])
     assert u.max() > 0.3
-    # fesrun's simulator on the same input (a separate code path through the model)
+    # fesrun's offline simulator on the same input (same integrator: a consistency check; the real
+    # check is scipy's, below)
     x = simulate(s.leg_params(), times, u, x0)
     phi_sim = math.pi / 2 - x[:, 0] - k.theta_eq
     np.testing.assert_allclose(true_phi, phi_sim, atol=1e-9)
