@@ -11,14 +11,14 @@ from rich.markup import escape
 
 from . import __version__
 from .display import comparison_table, fits_table, format_duration, protocol_progress, summary_table
-from .errors import FesrunError
+from .errors import FesrunError, InputError
 
 app = typer.Typer(
     help="Identify, run and compare FES knee-extension experiments -- on a rig or on the built-in simulator.\n\n"
          "Everything runs on a simulated rig (a virtual participant) unless told otherwise, so it works "
          "without hardware. Start with `fesrun demo`.",
     no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False)
-protocol_app = typer.Typer(help="Check protocol files.", no_args_is_help=True)
+protocol_app = typer.Typer(help="Check protocol files; list the step kinds they may use.", no_args_is_help=True)
 app.add_typer(protocol_app, name="protocol")
 
 console = Console()
@@ -157,6 +157,21 @@ def protocol_check(
                                             f"{protocol.sample_rate_Hz:g} Hz"))
     console.print(summary_table(summary))
     console.print(escape(f"total duration {format_duration(summary.duration_s)}; peak current {summary.peak_text}"))
+
+
+@protocol_app.command("kinds", help=(
+    "List the step kinds a protocol may use, with every setting, its default, allowed range and meaning.\n\n"
+    "Angles are anatomical knee angles in degrees (0 = full extension), durations in s, currents in mA. "
+    "A step is written as a one-key mapping: `- push_pull: {knee_deg: [0, 10, 20, 40, 60]}`."))
+def protocol_kinds(
+    kind: Annotated[Optional[str], typer.Argument(help="Show only this kind.")] = None,
+) -> None:
+    """List the protocol step kinds and their settings."""
+    from .display import step_kinds_table
+    from .protocols import STEP_KINDS
+    if kind is not None and kind not in STEP_KINDS:
+        _fail(InputError(f"unknown step kind {kind!r}; the kinds are: {', '.join(STEP_KINDS)}"))
+    console.print(step_kinds_table(STEP_KINDS, kind))
 
 
 def _version(value: bool) -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 from contextlib import contextmanager
 
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
@@ -57,6 +58,49 @@ def comparison_table(c: Comparison) -> Table:
     table.add_row("pendulum prediction", "", "", f"{c.pendulum_rms_deg:.3f}° RMS")
     table.add_row("sinusoid prediction", "", "", f"{c.sinusoid_rms_deg:.3f}° RMS")
     return table
+
+
+def step_kinds_table(kinds: dict, only: str | None = None) -> Table:
+    """Return the reference table of protocol step kinds and their settings (``fesrun protocol kinds``)."""
+    table = Table(title="Protocol step kinds and their settings", title_justify="left", show_lines=True)
+    for name, justify in (("kind", "left"), ("setting", "left"), ("default", "left"), ("allowed", "left"),
+                          ("meaning", "left")):
+        table.add_column(name, justify=justify)
+    for kind, spec in kinds.items():
+        if only is not None and kind != only:
+            continue
+        first = True
+        for key in spec["keys"]:
+            allowed = _allowed(key)
+            cells = (f"{kind}\n({spec['test']})\n{spec['summary']}" if first else "", key.name,
+                     "required" if key.required else _default_text(key.default), allowed, key.help)
+            table.add_row(*(escape(c) for c in cells))     # help texts hold brackets: not markup
+            first = False
+    table.caption = "Every step also takes `name` (its group in the results file; default: the kind)."
+    return table
+
+
+def _default_text(value) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, list):
+        return "[" + ", ".join(f"{v:g}" for v in value) + "]"
+    return f"{value:g}" if isinstance(value, float) else str(value)
+
+
+def _allowed(key) -> str:
+    if key.kind in ("str",) and key.choices:
+        return " | ".join(key.choices)
+    if key.lo is None and key.hi is None:
+        return key.kind
+    lo = "-inf" if key.lo is None else f"{key.lo:g}"
+    hi = "inf" if key.hi is None else f"{key.hi:g}"
+    text = f"{'(' if key.lo_open else '['}{lo}, {hi}]"
+    if key.kind == "numbers":
+        text = f"list of {text}"
+    if key.kind == "number_or_name":
+        text += " or " + " | ".join(key.choices)
+    return text
 
 
 def summary_table(summary: ProtocolSummary) -> Table:

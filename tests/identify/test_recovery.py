@@ -120,3 +120,15 @@ def test_split_fatigue_fits_are_biased_and_the_ode_fit_is_not(tmp_path):
     # the split fits assume mu = 1 at the fatigue phase and no fatigue during recovery: both wrong
     assert abs(split["mu_min"] - true.mu_min) > 0.05
     assert abs(split["T_f"] - true.T_f) / true.T_f > 0.05 or abs(split["T_r"] - true.T_r) / true.T_r > 0.05
+
+
+@pytest.mark.parametrize("name", ["P2", "SCI1"])
+def test_recovery_holds_on_a_noisier_coarser_rig(name, tmp_path):
+    """3x the load-cell noise and a RehaStim2-like 2 mA current step (hardware/rehastim2-sciencemode2.md)."""
+    rig = tmp_path / "rig.yaml"
+    rig.write_text("kind: sim\nload_cell_noise_N: 1.5\ncurrent_resolution_mA: 2\n")
+    plant_path = find_virtual_subject(name)
+    prepared = prepare_identify("S", protocol_path=builtin_protocol("demo"), plant_path=plant_path, seed=21,
+                                subjects_dir=tmp_path / "subjects", results_dir=tmp_path / "results", rig_path=rig)
+    outcome = run_identify(prepared)
+    check_recovery(outcome.subject, load_subject(plant_path))
