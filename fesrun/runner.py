@@ -134,16 +134,22 @@ def _same_lock(a: float, b: float) -> bool:
 
 @contextmanager
 def sigterm_as_interrupt() -> Iterator[None]:
-    """Turn SIGTERM into KeyboardInterrupt for the block, so a killed run stops stimulation first."""
+    """Make SIGTERM and SIGINT raise KeyboardInterrupt in the block, so either stops stimulation first.
+
+    SIGINT gets Python's own handler even where the process started with it ignored (a shell does
+    that to background jobs): a run that stimulates must always answer Ctrl-C.
+    """
     if threading.current_thread() is not threading.main_thread():
         yield
         return
 
-    def handler(signum, frame):
+    def on_sigterm(signum, frame):
         raise KeyboardInterrupt("SIGTERM")
 
-    previous = signal.signal(signal.SIGTERM, handler)
+    previous_term = signal.signal(signal.SIGTERM, on_sigterm)
+    previous_int = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        signal.signal(signal.SIGTERM, previous_term)
+        signal.signal(signal.SIGINT, previous_int)

@@ -359,3 +359,21 @@ def test_late_samples_interleaved_with_on_time_ones_do_not_stop_the_run(store, p
     record = Runner(rig, store, CHANNEL, PULSE_WIDTH_US, RATE_HZ, max_late_samples=5).run_step(step, plan)
     assert record.filled == plan.n
     assert rig.clock.waits == plan.n
+
+
+def test_ctrl_c_is_answered_even_when_the_process_started_ignoring_it():
+    """A shell starts background jobs with SIGINT ignored; a stimulating run must still stop on it."""
+    import os
+    import signal
+    import time
+
+    from fesrun.runner import sigterm_as_interrupt
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        with sigterm_as_interrupt():
+            with pytest.raises(KeyboardInterrupt):
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(1.0)                 # the handler raises at the next bytecode
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN    # restored afterwards
+    finally:
+        signal.signal(signal.SIGINT, previous)
