@@ -281,6 +281,8 @@ def run_identify(prepared: PreparedSession, realtime: bool = False, progress: Pr
             raise RunAborted(f"{reason}; stimulation is off and the samples are kept in {store.path}",
                              str(store.path)) from exc
         raise
+    finally:
+        rig.close()                                     # (stimulation is already off; a real rig frees its port)
     store.set_attrs(clamp_counts=rig.stimulator.clamp_counts)
     protocol_time = rig.clock.now()
     store.finish("complete")
