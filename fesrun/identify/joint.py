@@ -51,6 +51,18 @@ class IsometricRecord:
     knee_rad: float
 
 
+def activation_and_fitness(t_s: np.ndarray, applied_mA: np.ndarray, threshold_mA: float, saturation_mA: float,
+                           Ta: float, fatigue: FatigueParams) -> tuple[np.ndarray, np.ndarray]:
+    """Return activation and fitness at each sample of a timeline, from a rested start (eq. 2.7, 2.6, 3.6).
+
+    ``t_s`` in s and ``applied_mA`` in mA, each current held until the next sample.
+    """
+    dt = np.diff(t_s, append=t_s[-1])
+    u = normalized_stimulation(applied_mA, threshold_mA, saturation_mA)
+    a, a_mean = activation_response(u, dt, Ta)
+    return a, fitness_response(a_mean, dt, fatigue)
+
+
 def fit_isometric_joint(t_s, applied_mA, records: list[IsometricRecord], init: dict,
                         fix_recruitment: bool = False, current_max_mA: float = 130.0) -> FitResult:
     r"""Fit :math:`I_t, I_s, T_a, T_f, T_r, \mu_{min}` to all isometric records at once.
@@ -79,7 +91,6 @@ def fit_isometric_joint(t_s, applied_mA, records: list[IsometricRecord], init: d
         ``extra["record_rms"]`` to each record's RMS in N m. RMS over all samples, N m.
     """
     t_s = np.asarray(t_s, float)
-    dt = np.diff(t_s, append=t_s[-1])
     current = np.asarray(applied_mA, float)
     if not records:
         raise FitError("no isometric records to fit")
@@ -97,9 +108,7 @@ def fit_isometric_joint(t_s, applied_mA, records: list[IsometricRecord], init: d
 
     def shapes(x):
         it, is_, Ta, T_f, T_r, mu_min = unpack(x)
-        u = normalized_stimulation(current, it, is_)
-        a, a_mean = activation_response(u, dt, Ta)
-        mu = fitness_response(a_mean, dt, FatigueParams(T_f, T_r, mu_min))
+        a, mu = activation_and_fitness(t_s, current, it, is_, Ta, FatigueParams(T_f, T_r, mu_min))
         return a * mu
 
     def project(x):

@@ -22,17 +22,16 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import FitError
-from ..models import FatigueParams, LegParams, activation_response, fitness_response
-from ..models import normalized_stimulation
+from ..models import FatigueParams, LegParams
 from ..models.knee import rest_angle, static_stimulation_for_angle
 from ..plans import PlanContext
 from ..subjects import Stimulation, Subject
 from .fatigue import fit_fatigue_ode, fit_fatigue_split
 from .isometric import contractions, fit_activation, fit_torque_length
-from .joint import SHARED, IsometricRecord, fit_isometric_joint
+from .joint import SHARED, IsometricRecord, activation_and_fitness, fit_isometric_joint
 from .passive import fit_passive, hold_points
 from .pendulum import fit_pendulum, swings
-from .recruitment import fit_recruitment, train_torques
+from .recruitment import fit_recruitment, settled_lead, train_torques
 from .response import knee_from_groups
 from .result import FitResult
 from .sinusoid import fit_torque_velocity
@@ -266,10 +265,8 @@ class Identification:
         """Return the fitness at every sample of every step, from a rested start, by the fitted model."""
         v = self.values
         t, current, offsets = self.timeline()
-        dt = np.diff(t, append=t[-1])
-        u = normalized_stimulation(current, v["threshold_mA"], v["saturation_mA"])
-        _, a_mean = activation_response(u, dt, v["Ta"])
-        mu = fitness_response(a_mean, dt, FatigueParams(v["T_f"], v["T_r"], v["mu_min"]))
+        _, mu = activation_and_fitness(t, current, v["threshold_mA"], v["saturation_mA"], v["Ta"],
+                                       FatigueParams(v["T_f"], v["T_r"], v["mu_min"]))
         return [mu[o:o + s.t_s.size] for o, s in zip(offsets, self.steps)]
 
     def _last(self, kind: str) -> StepSamples | None:
@@ -281,8 +278,7 @@ class Identification:
         _, _, offsets = self.timeline()
         records = []
         if ramp is not None:
-            lead = np.flatnonzero(ramp.mask("lead"))
-            lead = lead[ramp.t_s[lead] >= ramp.t_s[lead[0]] + 1.0]        # the arm has arrived
+            lead = settled_lead(ramp.t_s, ramp.phase, ramp.phase_names)
             baseline = float(np.mean(ramp.torque_Nm[lead]))
             use = np.arange(lead[0], ramp.t_s.size)
             records.append(IsometricRecord("ramp", offsets[self.steps.index(ramp)] + use,

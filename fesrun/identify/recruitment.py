@@ -10,6 +10,17 @@ from ..models import normalized_stimulation
 from .result import FitResult, rms
 
 
+def settled_lead(t_s, phase, phase_names, settle_s: float = 1.0) -> np.ndarray:
+    """Return the indices of the ramp's lead rest after ``settle_s`` s (the arm has reached its angle)."""
+    lead = np.flatnonzero(phase == list(phase_names).index("lead"))
+    if lead.size == 0:
+        raise FitError("the ramp has no lead rest to measure the baseline and the noise")
+    lead = lead[np.asarray(t_s)[lead] >= t_s[lead[0]] + settle_s]
+    if lead.size < 10:
+        raise FitError("the ramp's lead rest is too short to measure the noise (give lead_s >= 2 s)")
+    return lead
+
+
 def train_torques(t_s, torque_Nm, segment, phase, phase_names, average_last_s: float,
                   settle_s: float = 1.0) -> tuple[np.ndarray, float, float, list]:
     """Return per-train mean torques above baseline, and the load-cell noise.
@@ -29,12 +40,7 @@ def train_torques(t_s, torque_Nm, segment, phase, phase_names, average_last_s: f
         Sample indices averaged for each train.
     """
     t_s, torque = np.asarray(t_s), np.asarray(torque_Nm)
-    lead = np.flatnonzero(phase == phase_names.index("lead"))
-    if lead.size == 0:
-        raise FitError("the ramp has no lead rest to measure the baseline and the noise")
-    lead = lead[t_s[lead] >= t_s[lead[0]] + settle_s]
-    if lead.size < 10:
-        raise FitError("the ramp's lead rest is too short to measure the noise (give lead_s >= 2 s)")
+    lead = settled_lead(t_s, phase, phase_names, settle_s)
     baseline, noise = float(np.mean(torque[lead])), float(np.std(torque[lead], ddof=1))
     train_phase = phase_names.index("train")
     n_trains = int(segment[phase == train_phase].max()) + 1
