@@ -1,0 +1,115 @@
+r"""The one interface every controller implements, and what it is given each sample.
+
+Frames and units
+----------------
+A controller works in the shank angle :math:`\theta` of *its own* subject file (eq. 4.1/4.6):
+rad, extension positive, :math:`\phi = \pi/2 - \theta - \theta_{eq}`. For an identified subject
+:math:`\theta = 0` is the relaxed rest ("relative to the equilibrium position", Fig. 4.1), so a
+40 deg set point lifts the shank 40 deg above where it hangs. The runner converts the encoder's
+anatomical angle with the subject's ``theta_eq``; the controller never sees the plant.
+
+Each sample the runner calls :meth:`Controller.update` with the measured angle, the reference,
+and the normalised stimulation the rig actually applied over the past interval (after the clamp:
+what the muscle got, so the activation and fatigue estimates follow eq. 2.6 / 3.6 of the truth
+that was sent). The controller returns a :class:`Command` for the next interval.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple, Protocol, runtime_checkable
+
+
+@dataclass(frozen=True)
+class Reference:
+    """The desired shank angle at one sample, with its time derivatives (eq. 3.12: ``q_d``).
+
+    Attributes
+    ----------
+    theta_rad : float
+        Desired shank angle in rad (controller frame, extension positive).
+    theta_dot_rad_s : float
+        Its rate in rad/s.
+    theta_ddot_rad_s2 : float
+        Its acceleration in rad/s^2 (the FC controller's NN input, eq. 3.33).
+    """
+
+    theta_rad: float
+    theta_dot_rad_s: float = 0.0
+    theta_ddot_rad_s2: float = 0.0
+
+
+class Command(NamedTuple):
+    """What a controller asks for over the next interval.
+
+    Attributes
+    ----------
+    stimulation : float
+        Normalised stimulation ``u`` in [0, 1] (eq. 4.5 maps it to a current).
+    motor_Nm : float
+        Knee motor torque in N m, extension positive (hybrid rigs; 0 on FES-only rigs).
+    """
+
+    stimulation: float
+    motor_Nm: float = 0.0
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """A feedback controller sampled at ``dt_s``.
+
+    Attributes
+    ----------
+    name : str
+        Short name (``pd``, ``pid``, ``fc``, ``nmpc``).
+    dt_s : float
+        Sample interval in s.
+    estimate_names : tuple of str
+        Names of what :meth:`estimates` returns, in order; their units are in
+        :data:`ESTIMATE_UNITS`. The runner records them with every sample.
+    """
+
+    name: str
+    dt_s: float
+    estimate_names: tuple
+
+    def reset(self, t_s: float, theta_rad: float) -> None:
+        """Start a trial at time ``t_s`` with the shank at ``theta_rad`` (rested muscle, no history)."""
+
+    def update(self, t_s: float, theta_rad: float, reference: Reference, applied_u: float) -> Command:
+        """Return the command for the interval starting at ``t_s``.
+
+        ``applied_u`` is the normalised stimulation the rig applied over the previous interval.
+        """
+
+    def estimates(self) -> tuple:
+        """Return the current internal estimates, in the order of ``estimate_names``."""
+
+
+# Units of every estimate a controller may expose (recorded as ``est_<name>`` columns).
+ESTIMATE_UNITS = {
+    "velocity_rad_s": "rad/s",
+    "activation": "",
+    "fitness": "",
+    "error_rad": "rad",
+    "integral_rad_s": "rad s",
+    "filtered_error_rad_s": "rad/s",
+    "desired_activation": "",
+    "nn_output": "",
+    "disturbance_Nm": "N m",
+    "solve_ms": "ms",
+    "iterations": "",
+    "cost": "",
+    "u_des": "",
+}
+
+
+def clip_unit(u: float) -> float:
+    """Return ``u`` clipped to the stimulation box [0, 1]; NaN becomes 0 (no stimulation).
+
+    Every controller passes its output through this, so none can ask for more than saturation
+    or for a negative stimulation, whatever its internal state (the rig clamps again in mA).
+    """
+    if not u > 0.0:          # also catches NaN
+        return 0.0
+    return 1.0 if u > 1.0 else float(u)

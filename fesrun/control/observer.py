@@ -1,0 +1,96 @@
+r"""Offset-free estimation: the shank's velocity and an input-disturbance torque from the encoder alone.
+
+A fitted model never matches a person: a few N m of gravity, passive or active torque the model
+gets wrong leave a model-based controller holding the wrong angle. The standard remedy
+(offset-free MPC) estimates that error as a constant torque :math:`\tau_d` acting on the shank,
+
+.. math:: \ddot\theta = f_2(\theta, \dot\theta, \hat a, \hat\mu) + \alpha\,\tau_d,\qquad \dot\tau_d = 0,
+
+with a Luenberger observer on :math:`[\theta, \dot\theta, \tau_d]` driven by the measured angle;
+the NMPC then predicts with :math:`\tau_d` and regulates to the equilibrium that includes it, so
+a constant model error leaves no steady-state offset. The activation and fitness come from the
+muscle estimator (integrated from the applied stimulation), as in chapters 3 and 4.
+
+The observer gains place the three poles of the linearised error dynamics (double integrator plus
+constant disturbance, sampled at ``dt``) at :math:`e^{-\omega_o dt}` (Ackermann's formula).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..models.knee import KneeParams
+
+
+def observer_gains(dt_s: float, alpha: float, bandwidth_rad_s: float) -> np.ndarray:
+    """Return gains ``[l1, l2, l3]`` that put the observer's poles at ``exp(-bandwidth * dt)`` (triple)."""
+    Phi = np.array([[1.0, dt_s, 0.5 * alpha * dt_s ** 2], [0.0, 1.0, alpha * dt_s], [0.0, 0.0, 1.0]])
+    H = np.array([[1.0, 0.0, 0.0]])
+    z = math.exp(-bandwidth_rad_s * dt_s)
+    # Filter form x+ = x- + L (y - H x-), x-(k+1) = Phi x+(k): the error obeys e+ = (Phi - L H Phi) e+,
+    # so Ackermann's formula is applied to the pair (Phi, C = H Phi).
+    O = np.vstack([H @ Phi, H @ Phi @ Phi, H @ Phi @ Phi @ Phi])      # observability matrix of (Phi, C)
+    coeffs = np.poly([z, z, z])                                       # desired characteristic polynomial
+    pPhi = (coeffs[0] * np.linalg.matrix_power(Phi, 3) + coeffs[1] * Phi @ Phi + coeffs[2] * Phi
+            + coeffs[3] * np.eye(3))
+    return pPhi @ np.linalg.solve(O, np.array([0.0, 0.0, 1.0]))
+
+
+class DisturbanceObserver:
+    """Velocity and input-disturbance estimate for the offset-free NMPC (see module docstring).
+
+    Parameters
+    ----------
+    knee : KneeParams
+        The controller's (fitted) knee model.
+    dt_s : float
+        Sample interval in s.
+    bandwidth_rad_s : float
+        Observer bandwidth: higher follows faster, lower smooths the encoder's quantisation more.
+    """
+
+    def __init__(self, knee: KneeParams, dt_s: float, bandwidth_rad_s: float = 10.0):
+        self.knee = knee
+        self.dt_s = dt_s
+        self.bandwidth_rad_s = bandwidth_rad_s
+        self.gains = observer_gains(dt_s, knee.alpha, bandwidth_rad_s)
+        self.theta = 0.0
+        self.velocity = 0.0
+        self.disturbance_Nm = 0.0
+        self._a = 0.0
+        self._mu = 1.0
+
+    def reset(self, theta_rad: float, activation: float = 0.0, fitness: float = 1.0) -> None:
+        """Start at rest at ``theta_rad`` with no disturbance."""
+        self.theta, self.velocity, self.disturbance_Nm = theta_rad, 0.0, 0.0
+        self._a, self._mu = activation, fitness
+
+    def _accel(self, theta: float, theta_dot: float, a: float, mu: float) -> float:
+        k = self.knee
+        phi = 0.5 * math.pi - theta - k.theta_eq
+        phi_dot = -theta_dot
+        tau_p = (k.d1 * (phi - k.phi0) + k.d2 * phi_dot + k.d3 * math.exp(k.d4 * phi)
+                 - k.d5 * math.exp(k.d6 * phi))
+        psi_l = (k.c2 * phi + k.c1) * phi + k.c0
+        active = psi_l * (1.0 + k.c3 * phi_dot) * a * mu
+        return -k.beta * math.sin(theta + k.theta_eq) + k.alpha * (tau_p + active + self.disturbance_Nm)
+
+    def update(self, theta_rad: float, activation: float, fitness: float) -> tuple[float, float]:
+        """Predict over the last interval (Heun), correct with the measured angle; return (velocity, tau_d)."""
+        h = self.dt_s
+        a0, a1 = self._a, activation          # activation at the start and end of the interval
+        th, thd = self.theta, self.velocity
+        acc0 = self._accel(th, thd, a0, self._mu)
+        th_p, thd_p = th + h * thd, thd + h * acc0
+        acc1 = self._accel(th_p, thd_p, a1, fitness)
+        th_pred = th + 0.5 * h * (thd + thd_p)
+        thd_pred = thd + 0.5 * h * (acc0 + acc1)
+        innovation = theta_rad - th_pred
+        l1, l2, l3 = self.gains
+        self.theta = th_pred + l1 * innovation
+        self.velocity = thd_pred + l2 * innovation
+        self.disturbance_Nm += l3 * innovation
+        self._a, self._mu = activation, fitness
+        return self.velocity, self.disturbance_Nm

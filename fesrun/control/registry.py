@@ -1,0 +1,61 @@
+"""The controllers ``fesrun trial`` knows, their settings, and how each is built from a subject file.
+
+Settings of a controller come, lowest precedence first, from its defaults here, the subject file's
+``control.<name>`` section (gains tuned for that participant, as Table 3.1 lists them), and the
+trial protocol's ``controller`` section. Each is validated against the controller's keys, so a
+misspelt gain is an error, not a silently used default.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from importlib import import_module
+from typing import Callable
+
+from ..yamlio import Key
+
+
+@dataclass(frozen=True)
+class ControllerSpec:
+    """One controller kind.
+
+    Attributes
+    ----------
+    name : str
+        Its name on the command line.
+    title : str
+        One line for ``--help`` and tables.
+    source : str
+        Where in the source it comes from.
+    module : str
+        Module (under ``fesrun.control``) holding ``KEYS`` and ``build(subject, dt_s, settings)``;
+        imported only when needed (the NMPC pulls in its compiled solver).
+    """
+
+    name: str
+    title: str
+    source: str
+    module: str
+
+    def _module(self):
+        return import_module(f"fesrun.control.{self.module}")
+
+    @property
+    def keys(self) -> list[Key]:
+        """The settings this controller accepts (with defaults, ranges and meanings)."""
+        return self._module().KEYS[self.name]
+
+    @property
+    def build(self) -> Callable:
+        """``build(subject, dt_s, settings) -> Controller``."""
+        return self._module().BUILDERS[self.name]
+
+
+CONTROLLERS: dict[str, ControllerSpec] = {
+    "pd": ControllerSpec("pd", "proportional-derivative feedback", "section 3.5 (Table 3.1 gains)", "pid"),
+    "pid": ControllerSpec("pid", "PID feedback with anti-windup", "section 4.3", "pid"),
+    "fc": ControllerSpec("fc", "fatigue-compensating NN backstepping controller", "chapter 3, eq. 3.12-3.45",
+                         "fatigue_comp"),
+    "nmpc": ControllerSpec("nmpc", "gradient-projection nonlinear model predictive control", "chapter 4",
+                           "nmpc"),
+}
