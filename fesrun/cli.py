@@ -20,6 +20,9 @@ app = typer.Typer(
     no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False)
 protocol_app = typer.Typer(help="Check protocol files; list the step kinds they may use.", no_args_is_help=True)
 app.add_typer(protocol_app, name="protocol")
+controller_app = typer.Typer(help="Show what a controller will use for a subject; list the controllers' settings.",
+                             no_args_is_help=True)
+app.add_typer(controller_app, name="controller")
 
 console = Console()
 err_console = Console(stderr=True)
@@ -172,6 +175,151 @@ def protocol_kinds(
     if kind is not None and kind not in STEP_KINDS:
         _fail(InputError(f"unknown step kind {kind!r}; the kinds are: {', '.join(STEP_KINDS)}"))
     console.print(step_kinds_table(STEP_KINDS, kind))
+
+
+ControllerName = Annotated[str, typer.Argument(help="Controller: pd, pid, fc (chapter 3's fatigue-compensating "
+                                                    "NN backstepping) or nmpc (chapter 4's gradient-projection NMPC).")]
+SetOption = Annotated[Optional[list[str]], typer.Option(
+    "--set", metavar="KEY=VALUE", help="Controller setting for this run (repeatable), e.g. --set formulation=chapter4 "
+                                       "--set iterations=4. See `fesrun controller settings`.")]
+
+
+def _parse_sets(items: list[str] | None) -> dict:
+    import yaml
+    out = {}
+    for item in items or []:
+        key, sep, text = item.partition("=")
+        if not sep or not key.strip():
+            raise InputError(f"--set {item!r}: expected KEY=VALUE, e.g. --set iterations=4")
+        try:
+            out[key.strip()] = yaml.safe_load(text) if text.strip() else ""
+        except yaml.YAMLError:
+            out[key.strip()] = text
+    return out
+
+
+@app.command(help=(
+    "Run a closed-loop trial: CONTROLLER stimulates SUBJECT to follow the protocol's reference.\n\n"
+    "The controller uses only SUBJECTS/SUBJECT.yaml's fitted parameters (identify the participant first) and the "
+    "rig's measurements; on the simulated rig the plant is the virtual participant's true model, so there is model "
+    "mismatch as on a person. Trial angles are degrees above the subject's relaxed rest, extension positive. The "
+    "default protocol is protocols/regulation-40.yaml (rest, then 40 deg at 5 s); others: tracking-30s, "
+    "tracking-120s, regulation-multi, disturbance, fatigue-comparison. Every sample, the reference and the "
+    "controller's estimates go to RESULTS/SUBJECT/<time>_trial-CONTROLLER.h5; the metrics (RMS and steady-state "
+    "RMS error, RMS current, fatigue estimate, NMPC solve times, normalised torque-time integral) are printed and "
+    "stored. Ctrl-C stops stimulation at once and keeps the data.\n\n"
+    "Exit codes: 0 done, 1 the run stopped (data kept), 2 bad input (nothing stimulated)."))
+def trial(
+    controller: ControllerName,
+    subject: Annotated[str, typer.Argument(help="Subject id; its fitted model is SUBJECTS/<SUBJECT>.yaml.")],
+    protocol: Annotated[Optional[Path], typer.Option(help="Trial protocol YAML. Default: the built-in "
+                                                          "protocols/regulation-40.yaml.")] = None,
+    plant: Annotated[Optional[Path], typer.Option(help="Plant file of the virtual participant to simulate. "
+                                                       "Default: the virtual participant named SUBJECT.")] = None,
+    seed: Seed = None,
+    realtime: Realtime = False,
+    subjects: SubjectsDir = Path("subjects"),
+    results: ResultsDir = Path("results"),
+    rig: RigFile = None,
+    set_: SetOption = None,
+    json_out: Annotated[bool, typer.Option("--json", help="Print one JSON object with the metrics on stdout "
+                                                          "(rms_deg, ssrms_deg, rms_current_mA, results_file, "
+                                                          "solve_ms...) and nothing else.")] = False,
+) -> None:
+    """Run a closed-loop trial."""
+    import json
+    from .display import trial_table
+    from .plans import summarize
+    from .protocols import builtin_protocol
+    from .trial import DEFAULT_PROTOCOL, json_summary, prepare_trial, run_trial
+    out = err_console if json_out else console
+    try:
+        prepared = prepare_trial(controller, subject, protocol or builtin_protocol(DEFAULT_PROTOCOL), plant, seed,
+                                 subjects, results, rig, _parse_sets(set_))
+        summary = summarize(prepared.protocol)
+        out.print(escape(f"trial {controller} on {subject} ({prepared.subject_path}) with protocol "
+                         f"{prepared.protocol.path} ({format_duration(summary.duration_s)}) on the simulated rig, "
+                         f"virtual participant {prepared.plant.id}, seed {prepared.seed}"))
+        with protocol_progress(out, summary.duration_s) as progress:
+            outcome = run_trial(prepared, realtime=realtime, progress=progress)
+    except FesrunError as exc:
+        _fail(exc)
+    if json_out:
+        typer.echo(json.dumps(json_summary(outcome), default=float))
+        return
+    for path in outcome.stale_marked:
+        console.print(f"[yellow]note:[/] an earlier session that did not finish was marked aborted: {escape(str(path))}")
+    console.print(trial_table(outcome.step_metrics))
+    for warning in outcome.warnings:
+        console.print(f"[yellow]warning:[/] {escape(warning)}")
+    shaped = {k: v for k, v in outcome.clamp_counts.items() if v}
+    if shaped:
+        console.print("stimulation clamp changed " + ", ".join(f"{v} command(s) ({k})" for k, v in shaped.items())
+                      + " -- see the 'clamp' column of the results file")
+    console.print(f"session file: [bold]{escape(str(outcome.results_path))}[/]")
+
+
+@controller_app.command("show", help=(
+    "Print what a controller will use for a subject, without running anything.\n\n"
+    "Every setting with where it came from (default, the subject file's control section, the protocol, --set). "
+    "For nmpc also the equilibrium state and input at the set point, the linearisation A, B (eq. 4.13), the "
+    "weights Q, R, the terminal weight P (Riccati, eq. 4.12) and the closed-loop poles of the linearisation."))
+def controller_show(
+    controller: ControllerName,
+    subject: Annotated[str, typer.Argument(help="Subject id (SUBJECTS/<SUBJECT>.yaml).")],
+    at_deg: Annotated[float, typer.Option("--at-deg", help="Set point, deg above the subject's rest.")] = 40.0,
+    protocol: Annotated[Optional[Path], typer.Option(help="Trial protocol whose controller settings apply. "
+                                                          "Default: protocols/regulation-40.yaml.")] = None,
+    subjects: SubjectsDir = Path("subjects"),
+    set_: SetOption = None,
+    json_out: Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")] = False,
+) -> None:
+    """Print what a controller will use for a subject."""
+    import json
+    from .trial import describe_controller as describe
+    from .display import matrix_text
+    try:
+        info = describe(controller, subject, at_deg, protocol, subjects, _parse_sets(set_))
+    except FesrunError as exc:
+        _fail(exc)
+    if json_out:
+        typer.echo(json.dumps(info, default=float))
+        return
+    from rich.table import Table
+    table = Table(title=f"{controller} for {subject}", title_justify="left")
+    for name in ("setting", "value", "from"):
+        table.add_column(name)
+    for key, value in info["settings"].items():
+        table.add_row(key, str(value), info["settings_source"][key])
+    console.print(table)
+    lin = info.get("linearization")
+    if lin:
+        eq = lin["equilibrium"]
+        console.print(escape(f"set point {at_deg:g} deg: equilibrium activation {eq['activation']:.4g}, input "
+                             f"u_eq {eq['u']:.4g} (required {eq['required']:.4g}), current {eq['current_mA']:.4g} mA"))
+        console.print("x_des (" + ", ".join(lin["state_names"]) + ") = " + escape(str([round(v, 5) for v in lin["x_des"]])))
+        for name in ("A", "B", "Q", "R", "P"):
+            console.print(f"[bold]{name}[/] =")
+            console.print(escape(matrix_text(lin[name])))
+        poles = ", ".join(f"{complex(re, im):.4g}" for re, im in lin["poles"])
+        console.print(escape(f"closed-loop poles of the linearisation: {poles}"))
+        for warning in lin.get("warnings", []):
+            console.print(f"[yellow]warning:[/] {escape(warning)}")
+
+
+@controller_app.command("settings", help="List each controller's settings with default, allowed range and meaning.")
+def controller_settings_cmd(
+    controller: Annotated[Optional[str], typer.Argument(help="Show only this controller.")] = None,
+) -> None:
+    """List the controllers' settings."""
+    from .control.registry import CONTROLLERS
+    from .display import step_kinds_table
+    if controller is not None and controller not in CONTROLLERS:
+        _fail(InputError(f"unknown controller {controller!r}; the controllers are: {', '.join(CONTROLLERS)}"))
+    kinds = {name: {"test": spec.source, "summary": spec.title, "keys": spec.keys} for name, spec in CONTROLLERS.items()}
+    console.print(step_kinds_table(kinds, controller, title="Controllers and their settings", what="controller",
+                                   caption="Set them in a trial protocol (controller: {nmpc: {...}}), in a subject "
+                                           "file (control: {pd: {...}}) or with --set KEY=VALUE."))
 
 
 def _version(value: bool) -> None:

@@ -60,10 +60,12 @@ def comparison_table(c: Comparison) -> Table:
     return table
 
 
-def step_kinds_table(kinds: dict, only: str | None = None) -> Table:
-    """Return the reference table of protocol step kinds and their settings (``fesrun protocol kinds``)."""
-    table = Table(title="Protocol step kinds and their settings", title_justify="left", show_lines=True)
-    for name, justify in (("kind", "left"), ("setting", "left"), ("default", "left"), ("allowed", "left"),
+def step_kinds_table(kinds: dict, only: str | None = None, title: str = "Protocol step kinds and their settings",
+                     caption: str = "Every step also takes `name` (its group in the results file; default: the kind).",
+                     what: str = "kind") -> Table:
+    """Return the reference table of protocol step kinds (or controllers) and their settings."""
+    table = Table(title=title, title_justify="left", show_lines=True)
+    for name, justify in ((what, "left"), ("setting", "left"), ("default", "left"), ("allowed", "left"),
                           ("meaning", "left")):
         table.add_column(name, justify=justify)
     for kind, spec in kinds.items():
@@ -76,7 +78,7 @@ def step_kinds_table(kinds: dict, only: str | None = None) -> Table:
                      "required" if key.required else _default_text(key.default), allowed, key.help)
             table.add_row(*(escape(c) for c in cells))     # help texts hold brackets: not markup
             first = False
-    table.caption = "Every step also takes `name` (its group in the results file; default: the kind)."
+    table.caption = caption
     return table
 
 
@@ -91,6 +93,8 @@ def _default_text(value) -> str:
 def _allowed(key) -> str:
     if key.kind in ("str",) and key.choices:
         return " | ".join(key.choices)
+    if key.kind == "bool":
+        return "true | false"
     if key.lo is None and key.hi is None:
         return key.kind
     lo = "-inf" if key.lo is None else f"{key.lo:g}"
@@ -141,3 +145,50 @@ def protocol_progress(console: Console, total_s: float):
                        clock=f"{format_duration(protocol_s)} / {format_duration(total_s)}")
 
         yield progress
+
+
+METRIC_LABELS = {
+    "rms_deg": ("RMS error (whole trial)", "deg"), "ssrms_deg": ("steady-state RMS error", "deg"),
+    "transient_rms_deg": ("transient RMS error", "deg"), "mean_error_ss_deg": ("mean error, steady state", "deg"),
+    "max_error_deg": ("largest error", "deg"), "rms_current_mA": ("RMS current", "mA"),
+    "final_fitness": ("final fatigue estimate (fitness)", ""), "peak_torque_Nm": ("peak torque", "N m"),
+    "torque_time_integral_Nms": ("torque-time integral", "N m s"), "ntti_s": ("normalised torque-time integral", "s"),
+    "clamped_samples": ("samples changed by the clamp", ""),
+}
+
+
+def _metric_rows(metrics: dict):
+    for name, value in metrics.items():
+        if name == "solve_ms":
+            yield "solve time median / p99 / max", f"{value['median']:.3f} / {value['p99']:.3f} / {value['max']:.3f}", "ms"
+            if "iterations_mean" in value:
+                yield "iterations per sample (mean)", f"{value['iterations_mean']:.2f}", ""
+        elif name in METRIC_LABELS:
+            label, unit = METRIC_LABELS[name]
+            yield label, f"{value:.4g}" if isinstance(value, float) else str(value), unit
+        elif name.startswith("rms_") and name.endswith("_deg"):
+            yield f"RMS error, window {name[4:-4]}", f"{value:.4g}", "deg"
+        elif name == "normalized_by":
+            yield "normalised by the peak of", str(value), ""
+
+
+def trial_table(step_metrics: dict) -> Table:
+    """Return the table of a trial's metrics, one block per step."""
+    table = Table(title="Trial metrics", title_justify="left")
+    for name, justify in (("step", "left"), ("metric", "left"), ("value", "right"), ("unit", "left")):
+        table.add_column(name, justify=justify)
+    for group, metrics in step_metrics.items():
+        first = True
+        for label, value, unit in _metric_rows(metrics):
+            table.add_row(group if first else "", label, value, unit)
+            first = False
+    return table
+
+
+def matrix_text(M) -> str:
+    """Return a small matrix as aligned rows of 4 significant digits."""
+    import numpy as np
+    M = np.atleast_2d(np.asarray(M))
+    rows = [["%.4g" % v if np.isrealobj(M) else f"{v:.4g}" for v in row] for row in M]
+    width = max(len(c) for row in rows for c in row)
+    return "\n".join("  ".join(c.rjust(width) for c in row) for row in rows)

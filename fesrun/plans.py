@@ -42,6 +42,34 @@ class PlanContext:
 
 
 @dataclass
+class ReferencePlan:
+    """What a closed-loop step asks of its controller, per sample.
+
+    Attributes
+    ----------
+    theta_rad, theta_dot_rad_s, theta_ddot_rad_s2 : ndarray (n,)
+        Desired shank angle (controller frame: extension from the subject's rest, eq. 4.6) and its
+        derivatives.
+    disturbance_Nm : ndarray (n,)
+        External torque the rig applies to the shank (a simulated tap), N m, extension positive.
+    added_mass_kg : float
+        Weight hung on the arm during the step.
+    model_knows_mass : bool
+        The controller's model includes that weight.
+    windows_s : dict
+        Named metric windows ``name: (from_s, to_s)`` relative to the step's start.
+    """
+
+    theta_rad: np.ndarray
+    theta_dot_rad_s: np.ndarray
+    theta_ddot_rad_s2: np.ndarray
+    disturbance_Nm: np.ndarray
+    added_mass_kg: float = 0.0
+    model_knows_mass: bool = True
+    windows_s: dict = field(default_factory=dict)
+
+
+@dataclass
 class StepPlan:
     """The sampled commands of one step.
 
@@ -66,6 +94,12 @@ class StepPlan:
     phase: np.ndarray
     phase_names: tuple
     notes: dict = field(default_factory=dict)
+    reference: ReferencePlan | None = None     # closed-loop steps: what the controller follows
+
+    @property
+    def closed_loop(self) -> bool:
+        """True when a controller, not the plan, decides the current (``current_mA`` is NaN)."""
+        return self.reference is not None
 
     @property
     def n(self) -> int:
@@ -91,9 +125,9 @@ class _Builder:
         self.parts.append((current, np.full(n, lock_rad), np.full(n, segment, dtype=np.int16),
                            np.full(n, self.phase_names.index(phase), dtype=np.int8)))
 
-    def build(self, notes: dict) -> StepPlan:
+    def build(self, notes: dict, reference: ReferencePlan | None = None) -> StepPlan:
         cols = [np.concatenate([p[i] for p in self.parts]) for i in range(4)]
-        return StepPlan(cols[0], cols[1], cols[2], cols[3], self.phase_names, notes)
+        return StepPlan(cols[0], cols[1], cols[2], cols[3], self.phase_names, notes, reference)
 
 
 def _level(value, ctx: PlanContext, dry: bool) -> float:
@@ -195,6 +229,78 @@ def _fatigue(p: dict, b: _Builder, ctx, dry) -> dict:
     return {"current_mA": current}
 
 
+def _contraction(p: dict, b: _Builder, ctx, dry) -> dict:
+    current = _level(p["current_mA"], ctx, dry)
+    lock = math.radians(p["knee_deg"])
+    b.add(p["settle_s"], "settle", 0.0, lock)
+    b.add(p["duration_s"], "train", current, lock, 0)
+    return {"current_mA": current}
+
+
+def _closed_loop(p: dict, b: _Builder, ctx, dry) -> dict:
+    """The controller decides the current (NaN in the plan); the plan carries its reference."""
+    n = b.samples(p["duration_s"])
+    t = np.arange(n) / b.rate
+    segment = np.zeros(n, dtype=np.int16)
+    if p["sinusoid"] is not None:
+        sine = p["sinusoid"]
+        low, high = math.radians(sine["low_deg"]), math.radians(sine["high_deg"])
+        w = 2.0 * math.pi / sine["period_s"]
+        half = 0.5 * (high - low)
+        theta = low + half * (1.0 - np.cos(w * t))
+        theta_dot = half * w * np.sin(w * t)
+        theta_ddot = half * w * w * np.cos(w * t)
+        segment = (t // sine["period_s"]).astype(np.int16)
+        first_two = min(2.0 * sine["period_s"], p["duration_s"])
+        windows = {"transient": (0.0, first_two), "ssrms": (first_two, p["duration_s"])}
+    else:
+        points = p["set_points"]
+        theta = np.zeros(n)
+        for i, (start, deg) in enumerate(points):
+            at = t >= start - 1e-9
+            theta[at] = math.radians(deg)
+            segment[at] = i
+        theta_dot = theta_ddot = np.zeros(n)
+        windows = _set_point_windows(points, p["duration_s"])
+    if p["ssrms_s"] is not None:
+        windows["ssrms"] = tuple(p["ssrms_s"])
+    if p["transient_s"] is not None:
+        windows["transient"] = tuple(p["transient_s"])
+    disturbance = np.zeros(n)
+    for pulse in p["disturbances"]:
+        disturbance[(t >= pulse["at_s"] - 1e-9) & (t < pulse["at_s"] + pulse["duration_s"] - 1e-9)] += pulse["torque_Nm"]
+    b.parts.append((np.full(n, np.nan), np.full(n, FREE), segment, np.zeros(n, dtype=np.int8)))
+    reference = ReferencePlan(theta, theta_dot, theta_ddot, disturbance, p["added_mass_kg"], p["model_knows_mass"],
+                              windows)
+    return {"windows_s": {k: list(v) for k, v in windows.items()}}, reference
+
+
+SETTLE_S = 5.0   # Tables 4.1-4.3: the transient lasts about 5 s after a set-point change
+
+
+def _set_point_windows(points: list, duration_s: float) -> dict:
+    """Metric windows of a set-point trial (Tables 4.1 and 4.2).
+
+    ``transient``: the 5 s after the first change; ``ssrms``: 5 s after the last change to the end;
+    and per set point held long enough, ``ssrms_<i>`` from 5 s after it starts to its end and
+    ``transient_<i>`` over its first 5 s.
+    """
+    windows: dict = {}
+    changes = [(t, deg) for i, (t, deg) in enumerate(points) if i > 0 or deg != 0.0]
+    ends = [t for t, _ in points[1:]] + [duration_s]
+    for i, ((start, deg), end) in enumerate(zip(points, ends)):
+        if (deg == 0.0 and i == 0) or len(changes) < 2:     # one change: the overall windows say it all
+            continue
+        windows[f"transient_{i}"] = (start, min(start + SETTLE_S, end))
+        if end - start > SETTLE_S:
+            windows[f"ssrms_{i}"] = (start + SETTLE_S, end)
+    first = changes[0][0] if changes else 0.0
+    last = changes[-1][0] if changes else 0.0
+    windows["transient"] = (first, min(first + SETTLE_S, duration_s))
+    windows["ssrms"] = (last + SETTLE_S, duration_s) if last + SETTLE_S < duration_s else (last, duration_s)
+    return windows
+
+
 def _rest(p: dict, b: _Builder, ctx, dry) -> dict:
     lock = FREE if p["knee_deg"] is None else math.radians(p["knee_deg"])
     b.add(p["duration_s"], "rest", 0.0, lock)
@@ -210,6 +316,8 @@ _COMPILERS = {
     "fatigue": (_fatigue, ("settle", "potentiation_train", "potentiation_rest", "fatigue_train",
                            "recovery_train", "recovery_rest")),
     "rest": (_rest, ("rest",)),
+    "contraction": (_contraction, ("settle", "train")),
+    "closed_loop": (_closed_loop, ("control",)),
 }
 
 
@@ -221,8 +329,9 @@ def compile_step(step: Step, ctx: PlanContext, dry: bool = False) -> StepPlan:
     """
     compiler, phases = _COMPILERS[step.kind]
     b = _Builder(ctx.sample_rate_Hz, phases)
-    notes = compiler(step.params, b, ctx, dry)
-    return b.build(notes)
+    out = compiler(step.params, b, ctx, dry)
+    notes, reference = out if isinstance(out, tuple) else (out, None)
+    return b.build(notes, reference)
 
 
 @dataclass(frozen=True)
@@ -258,7 +367,9 @@ def summarize(protocol: Protocol) -> ProtocolSummary:
         numeric = plan.current_mA[np.isfinite(plan.current_mA)]
         peak = float(numeric.max()) if numeric.size else 0.0
         level = step.params.get("current_mA")
-        if isinstance(level, str):
+        if plan.closed_loop:
+            text = "controller (<= saturation)"
+        elif isinstance(level, str):
             text = f"{level} (<= {protocol.stimulation['max_mA']:g} mA)"
             symbolic.add(level)
         elif np.isnan(plan.current_mA).any():

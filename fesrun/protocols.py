@@ -118,6 +118,45 @@ STEP_KINDS: dict[str, dict] = {
             _duration("recovery_every_s", 10.0, "start-to-start interval of recovery trains, s"),
         ],
     },
+    "closed_loop": {
+        "test": "3.5, 4.3",
+        "summary": "trial: the controller stimulates to follow a reference (set points or a sinusoid); the leg is free",
+        "trial": True,
+        "keys": [
+            _duration("duration_s", None, "length of the trial, s", required=True, hi=7200.0),
+            Key("set_points", "list", default=None,
+                help="[[t_s, target_deg], ...]: from each time on, hold target_deg (extension from rest, deg)"),
+            Key("sinusoid", "mapping", default=None,
+                help="{low_deg, high_deg, period_s}: track low + (high - low)(1 - cos(2 pi t / period))/2"),
+            Key("disturbances", "list", default=None,
+                help="[{at_s, torque_Nm, duration_s}, ...]: torque pulses on the shank (simulated rig)"),
+            Key("added_mass_kg", "number", default=0.0, lo=0.0, hi=50.0,
+                help="weight hung on the arm at the load-cell lever for this step, kg (15 lb = 6.80 kg)"),
+            Key("model_knows_mass", "bool", default=True,
+                help="the controller's model includes the added weight (section 4.3 adjusted it)"),
+            Key("ssrms_s", "numbers", default=None, min_items=2,
+                help="[from, to] window of the steady-state RMS error, s; default: set points 5 s after "
+                     "the last change to the end, a sinusoid after its first two periods"),
+            Key("transient_s", "numbers", default=None, min_items=2,
+                help="[from, to] window of the transient RMS error, s; default: the 5 s after the first "
+                     "set-point change, or the first two periods"),
+        ],
+    },
+    "contraction": {
+        "test": "4.3",
+        "summary": "one isometric contraction at a locked angle (fatigue before/after a trial)",
+        "trial": True,
+        "keys": [
+            Key("knee_deg", "number", default=60.0, help="locked knee angle, deg", **_KNEE),
+            Key("current_mA", "number_or_name", default="saturation", lo=0.0, hi=130.0, choices=LEVELS,
+                help="train current, mA, or 'saturation'"),
+            _duration("settle_s", 2.0, "move, settle and measure the relaxed torque, s"),
+            _duration("duration_s", None, "length of the train, s", required=True),
+            Key("normalize_by", "str", default=None,
+                help="name of an earlier contraction step: this one's torque-time integral is divided by "
+                     "that one's peak torque (normalised torque-time integral, s)"),
+        ],
+    },
     "rest": {
         "test": "-",
         "summary": "no stimulation; the leg hangs free (or stays locked)",
@@ -147,7 +186,11 @@ TOP_KEYS = [
     Key("sample_rate_Hz", "number", default=100.0, lo=10.0, hi=1000.0, help="control-loop rate, Hz"),
     Key("stimulation", "mapping", default=None),
     Key("steps", "list", required=True, help="the steps, in order"),
+    Key("controller", "mapping", default=None,
+        help="trial protocols: settings per controller, e.g. {nmpc: {horizon_s: 0.5}, pd: {kp: 1.9}}"),
 ]
+TRIAL_ONLY = {kind for kind, spec in STEP_KINDS.items() if spec.get("trial")}
+TRIAL_KINDS = TRIAL_ONLY | {"rest"}
 
 
 @dataclass(frozen=True)
@@ -177,6 +220,7 @@ class Protocol:
     stimulation: dict
     steps: tuple[Step, ...]
     text: str = field(repr=False)
+    controller: dict = field(default_factory=dict)   # raw settings per controller (checked by the trial)
 
     @property
     def dt_s(self) -> float:
@@ -212,7 +256,7 @@ def _check_step(doc: Document, index: int, item, rate: float, max_mA: float) -> 
         doc.fail(where + ("name",), f"{format_path(where + ('name',))} = {name!r} may hold only letters, digits, _ and -")
     for key in spec["keys"]:
         value = params[key.name]
-        if key.name.endswith("_s") and value is not None:
+        if key.name.endswith("_s") and isinstance(value, (int, float)):
             _check_samples(doc, where + (key.name,), value, rate)
         if key.name.endswith("_mA") and isinstance(value, (int, float)) and value > max_mA:
             doc.fail(where + (key.name,), f"{format_path(where + (key.name,))} = {value:g} mA is above the "
@@ -238,9 +282,92 @@ def _check_step_consistency(doc: Document, where, kind: str, p: dict) -> None:
             fail("range_deg", f"range_deg = {p['range_deg']} must be [low, high] with low < high")
         if p["current_mA"] is not None and (len(p["current_mA"]) != 2 or p["current_mA"][0] > p["current_mA"][1]):
             fail("current_mA", f"current_mA = {p['current_mA']} must be [low, high] with low <= high")
+    if kind == "closed_loop":
+        _check_closed_loop(doc, where, p)
     if kind == "fatigue" and p["recovery_train_s"] >= p["recovery_every_s"]:
         fail("recovery_train_s", f"recovery_train_s = {p['recovery_train_s']:g} must be shorter than "
                                  f"recovery_every_s = {p['recovery_every_s']:g}")
+
+
+SINUSOID_KEYS = [
+    Key("low_deg", "number", default=0.0, lo=-30.0, hi=120.0, help="lowest target, deg of extension from rest"),
+    Key("high_deg", "number", required=True, lo=-30.0, hi=120.0, help="highest target, deg"),
+    Key("period_s", "number", required=True, lo=0.1, hi=600.0, help="period, s"),
+]
+DISTURBANCE_KEYS = [
+    Key("at_s", "number", required=True, lo=0.0, help="start of the pulse, s from the step's start"),
+    Key("torque_Nm", "number", required=True, lo=-100.0, hi=100.0, help="torque on the shank, N m, extension +"),
+    Key("duration_s", "number", default=0.1, lo=0.0, lo_open=True, hi=10.0, help="length of the pulse, s"),
+]
+TARGET_RANGE_DEG = (-30.0, 120.0)
+
+
+def _check_closed_loop(doc: Document, where, p: dict) -> None:
+    """Check a closed_loop step's reference, disturbances and windows; normalise them in ``p``."""
+    duration = p["duration_s"]
+
+    def fail(key, message, sub=()):
+        doc.fail(where + (key,) + tuple(sub), f"{format_path(where + (key,) + tuple(sub))}: {message}")
+
+    if (p["set_points"] is None) == (p["sinusoid"] is None):
+        doc.fail(where, f"{format_path(where)} needs exactly one reference: set_points: [[t_s, target_deg], ...] "
+                        f"or sinusoid: {{low_deg, high_deg, period_s}}")
+    if p["set_points"] is not None:
+        points = []
+        for i, item in enumerate(p["set_points"]):
+            ok = (isinstance(item, list) and len(item) == 2
+                  and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in item))
+            if not ok:
+                fail("set_points", f"item {i} = {item!r} must be [t_s, target_deg]", (i,))
+            t, deg = float(item[0]), float(item[1])
+            if not 0.0 <= t < duration:
+                fail("set_points", f"time {t:g} s is outside the step (0 to {duration:g} s)", (i,))
+            if points and t <= points[-1][0]:
+                fail("set_points", f"times must increase ({t:g} s after {points[-1][0]:g} s)", (i,))
+            if not TARGET_RANGE_DEG[0] <= deg <= TARGET_RANGE_DEG[1]:
+                fail("set_points", f"target {deg:g} deg is outside {list(TARGET_RANGE_DEG)}", (i,))
+            points.append((t, deg))
+        p["set_points"] = points
+    if p["sinusoid"] is not None:
+        sine = check_mapping(doc, where + ("sinusoid",), p["sinusoid"], SINUSOID_KEYS)
+        if sine["high_deg"] <= sine["low_deg"]:
+            fail("sinusoid", f"high_deg = {sine['high_deg']:g} must be above low_deg = {sine['low_deg']:g}")
+        p["sinusoid"] = sine
+    pulses = []
+    for i, item in enumerate(p["disturbances"] or []):
+        pulse = check_mapping(doc, where + ("disturbances", i), item, DISTURBANCE_KEYS)
+        if pulse["at_s"] + pulse["duration_s"] > duration:
+            fail("disturbances", f"the pulse at {pulse['at_s']:g} s ends after the step ({duration:g} s)", (i,))
+        pulses.append(pulse)
+    p["disturbances"] = pulses
+    for key in ("ssrms_s", "transient_s"):
+        window = p[key]
+        if window is not None and (len(window) != 2 or not 0.0 <= window[0] < window[1] <= duration):
+            fail(key, f"{window} must be [from, to] with 0 <= from < to <= {duration:g} s")
+
+
+def _check_purpose(doc: Document, steps: list[Step], purpose: str) -> None:
+    """Identification protocols hold identification steps; trial protocols closed-loop ones."""
+    if purpose == "identify":
+        for step in steps:
+            if step.kind in TRIAL_ONLY:
+                doc.fail(("steps", step.index), f"steps[{step.index}]: {step.kind} is a trial step; run this "
+                                                f"protocol with `fesrun trial CONTROLLER SUBJECT --protocol FILE`")
+        return
+    for step in steps:
+        if step.kind not in TRIAL_KINDS:
+            doc.fail(("steps", step.index), f"steps[{step.index}]: {step.kind} is an identification step; a trial "
+                                            f"protocol holds {', '.join(sorted(TRIAL_KINDS))}")
+    if not any(step.kind == "closed_loop" for step in steps):
+        doc.fail(("steps",), "a trial protocol needs at least one closed_loop step")
+    names = set()
+    for step in steps:
+        ref = step.params.get("normalize_by")
+        if step.kind == "contraction" and ref is not None and ref not in names:
+            doc.fail(("steps", step.index, step.kind, "normalize_by"),
+                     f"steps[{step.index}].contraction.normalize_by = {ref!r} is not an earlier contraction step")
+        if step.kind == "contraction":
+            names.add(step.name)
 
 
 def _check_dependencies(doc: Document, steps: list[Step], known: set[str]) -> None:
@@ -262,7 +389,8 @@ def _check_dependencies(doc: Document, steps: list[Step], known: set[str]) -> No
         have |= PROVIDES.get(step.kind, set())
 
 
-def load_protocol(path: str | Path, known: set[str] | None = None, text: str | None = None) -> Protocol:
+def load_protocol(path: str | Path, known: set[str] | None = None, text: str | None = None,
+                  purpose: str = "identify") -> Protocol:
     """Read and validate a protocol file.
 
     Parameters
@@ -273,6 +401,8 @@ def load_protocol(path: str | Path, known: set[str] | None = None, text: str | N
         use it without an earlier identifying step.
     text : str, optional
         File contents to use instead of reading ``path``.
+    purpose : str
+        ``"identify"`` or ``"trial"``: which step kinds the protocol may hold.
 
     Raises
     ------
@@ -291,9 +421,10 @@ def load_protocol(path: str | Path, known: set[str] | None = None, text: str | N
             doc.fail(("steps", s.index), f"steps[{s.index}]: the name {s.name!r} is already used by "
                                          f"steps[{seen[s.name]}]; give each step a distinct name")
         seen[s.name] = s.index
+    _check_purpose(doc, steps, purpose)
     _check_dependencies(doc, steps, known or set())
     return Protocol(path=str(path), name=top["name"], description=top["description"], sample_rate_Hz=rate,
-                    stimulation=stim, steps=tuple(steps), text=doc.text)
+                    stimulation=stim, steps=tuple(steps), text=doc.text, controller=top["controller"] or {})
 
 
 def builtin_protocol_dir() -> Path:

@@ -42,7 +42,11 @@ class StepRecord:
     attrs : dict
         Step attributes to store (kind, settings, phase names...).
     columns : dict of ndarray
-        Preallocated columns of :data:`COLUMNS`.
+        Preallocated columns of :data:`COLUMNS` and of ``extra``.
+    extra : dict
+        Further columns of this step, ``name: (dtype, unit, meaning)`` like :data:`COLUMNS` (a
+        closed-loop step's reference and controller estimates). The loop writes row ``filled`` of
+        these *before* :meth:`append` moves ``filled`` on, so the writer never sees a half row.
     filled : int
         Rows written so far.
     """
@@ -51,12 +55,19 @@ class StepRecord:
     attrs: dict
     capacity: int
     columns: dict = field(default_factory=dict)
+    extra: dict = field(default_factory=dict)
     filled: int = 0
     status: str = "running"
 
     def __post_init__(self):
         if not self.columns:
-            self.columns = {name: np.zeros(self.capacity, dtype=spec[0]) for name, spec in COLUMNS.items()}
+            specs = {**COLUMNS, **self.extra}
+            self.columns = {name: np.zeros(self.capacity, dtype=spec[0]) for name, spec in specs.items()}
+
+    @property
+    def specs(self) -> dict:
+        """Every raw column's ``(dtype, unit, meaning)``: :data:`COLUMNS` then ``extra``."""
+        return {**COLUMNS, **self.extra}
 
     def append(self, t_s, command_mA, applied_mA, clamp, encoder_counts, force_N, lock_knee_deg, segment, phase):
         """Add one sample (called once per sample by the control loop)."""

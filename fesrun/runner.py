@@ -22,11 +22,17 @@ import time
 from contextlib import contextmanager
 from typing import Callable, Iterator
 
+from dataclasses import dataclass
+
+import numpy as np
+
+from .control.base import ESTIMATE_UNITS, Controller, Reference
 from .errors import DeadlineError, DeviceError
+from .models import current_for_stimulation, normalized_stimulation
 from .plans import StepPlan
 from .protocols import Step
 from .records import CLAMP_CODES, StepRecord
-from .rig.interfaces import Rig
+from .rig.interfaces import Calibration, Rig
 from .store import SessionStore
 
 ProgressFn = Callable[[Step, float, float], None]   # (step, seconds done in step, step duration s)
@@ -63,21 +69,29 @@ class Runner:
         self.max_late_samples = max_late_samples
         self._lock_rad = math.nan
 
-    def run_step(self, step: Step, plan: StepPlan) -> StepRecord:
+    def run_step(self, step: Step, plan: StepPlan, link: ControlLink | None = None) -> StepRecord:
         """Execute one step's plan and return its record (also streamed to the store).
 
+        A closed-loop plan needs ``link``: its controller decides the current of every sample.
         On any exception (Ctrl-C included) the stimulator is stopped before the exception leaves.
         """
         stim = self.rig.stimulator
         attrs = {"kind": step.kind, "name": step.name, "index": step.index, "settings": step.params,
                  "phase_names": list(plan.phase_names), "notes": plan.notes, "protocol_line": step.line,
                  "sample_rate_Hz": 1.0 / self.dt_s}
-        record = StepRecord(group=step.group, attrs=attrs, capacity=plan.n)
+        if plan.closed_loop and link is None:
+            raise ValueError(f"step {step.name} is closed-loop: run_step needs the controller link")
+        extra = link.columns() if plan.closed_loop else {}
+        record = StepRecord(group=step.group, attrs=attrs, capacity=plan.n, extra=extra)
         self.store.begin_step(record, self.rig.calibration)
         try:
-            self._loop(step, plan, record)
+            if plan.closed_loop:
+                self._closed_loop(step, plan, record, link)
+            else:
+                self._loop(step, plan, record)
         except BaseException:
             stim.stop()                     # first: nothing else runs before the current is off
+            self._set_disturbance(0.0)
             raise
         # Between steps nothing is stimulated, whatever the next step does first.
         stim.set_pulses(self.channel, 0.0, self.pulse_width_us)
@@ -125,6 +139,125 @@ class Runner:
             if self.progress is not None and time.monotonic() >= next_report:
                 self.progress(step, (k + 1) * dt, duration)
                 next_report = time.monotonic() + 0.1
+
+
+    def _set_disturbance(self, torque_Nm: float) -> None:
+        if self.rig.disturbance is not None:
+            self.rig.disturbance.set_torque(torque_Nm)
+
+    def _closed_loop(self, step: Step, plan: StepPlan, record: StepRecord, link: ControlLink) -> None:
+        """Run a closed-loop step: each sample the controller turns the measured angle into a current.
+
+        Per sample: read; convert to the controller's frame; ``controller.update``; convert its
+        normalised stimulation to mA with the subject's fitted recruitment (eq. 4.5); command it
+        through the clamp; record the sample with the reference and the controller's estimates;
+        wait. The controller learns what was *applied* (after the clamp) at the next sample.
+        """
+        rig, store, ctrl = self.rig, self.store, link.controller
+        stim, sensors, clock, fixture = rig.stimulator, rig.sensors, rig.clock, rig.fixture
+        dt, ch, pw = self.dt_s, self.channel, self.pulse_width_us
+        ref = plan.reference
+        if not math.isnan(self._lock_rad):
+            fixture.release()
+            self._lock_rad = math.nan
+        thetas, rates, accels = ref.theta_rad.tolist(), ref.theta_dot_rad_s.tolist(), ref.theta_ddot_rad_s2.tolist()
+        pushes = ref.disturbance_Nm.tolist()
+        segments = plan.segment.tolist()
+        cols = record.columns
+        est_cols = [cols[f"est_{name}"] for name in ctrl.estimate_names]
+        ref_col, theta_col, u_col = cols["theta_ref_deg"], cols["theta_deg"], cols["u_command"]
+        append, n, duration = record.append, plan.n, plan.n * dt
+        to_theta, to_mA, to_u = link.theta_rad, link.current_mA, link.stimulation
+        deg = 180.0 / math.pi
+        t0 = clock.now()
+        reading = sensors.read()
+        ctrl.reset(t0, to_theta(reading.encoder_counts))
+        applied_u, push = 0.0, 0.0
+        late_streak = 0
+        next_report = time.monotonic()
+        for k in range(n):
+            t = t0 + k * dt
+            if pushes[k] != push:
+                push = pushes[k]
+                self._set_disturbance(push)
+            reading = sensors.read()
+            theta = to_theta(reading.encoder_counts)
+            command = ctrl.update(t, theta, Reference(thetas[k], rates[k], accels[k]), applied_u)
+            current = to_mA(command.stimulation)
+            applied = stim.set_pulses(ch, current, pw)
+            applied_u = to_u(applied)
+            i = record.filled               # the extra columns of this row first, then append
+            ref_col[i] = thetas[k] * deg
+            theta_col[i] = theta * deg
+            u_col[i] = command.stimulation
+            for col, value in zip(est_cols, ctrl.estimates()):
+                col[i] = value
+            append(t, current, applied, CLAMP_CODES[stim.last_clamp], reading.encoder_counts, reading.force_N,
+                   math.nan, segments[k], 0)
+            if store.error is not None:
+                raise DeviceError(f"writing the results file failed: {store.error}")
+            lateness = clock.wait_until(t + dt)
+            if lateness > dt:
+                late_streak += 1
+                if late_streak >= self.max_late_samples:
+                    raise DeadlineError(f"the loop was late by more than one sample ({dt * 1e3:.0f} ms) "
+                                        f"{late_streak} times in a row at t = {t:.2f} s")
+            else:
+                late_streak = 0
+            if self.progress is not None and time.monotonic() >= next_report:
+                self.progress(step, (k + 1) * dt, duration)
+                next_report = time.monotonic() + 0.1
+        self._set_disturbance(0.0)
+
+
+@dataclass
+class ControlLink:
+    """How a controller meets the rig: its frame, its recruitment, and the columns it adds.
+
+    Attributes
+    ----------
+    controller : Controller
+    calibration : Calibration
+        The rig's encoder calibration (counts to the anatomical angle).
+    theta_eq_rad : float
+        The controller's subject file's ``theta_eq``: ``theta = pi/2 - phi - theta_eq`` (eq. 4.6).
+    threshold_mA, saturation_mA : float
+        The subject file's fitted recruitment, for eq. 4.5 and its inverse.
+    """
+
+    controller: Controller
+    calibration: Calibration
+    theta_eq_rad: float
+    threshold_mA: float
+    saturation_mA: float
+
+    def theta_rad(self, encoder_counts: int) -> float:
+        """Return the controller-frame shank angle in rad for an encoder reading."""
+        return 0.5 * math.pi - self.calibration.knee_rad(encoder_counts) - self.theta_eq_rad
+
+    def current_mA(self, u: float) -> float:
+        """Return the current for normalised stimulation ``u`` (eq. 4.5; 0 mA for u = 0, ERRATA).
+
+        A NaN stays NaN, so that the clamp stops the trial instead of quietly sending 0 mA.
+        """
+        if u != u:
+            return math.nan
+        return float(current_for_stimulation(u, self.threshold_mA, self.saturation_mA))
+
+    def stimulation(self, current_mA: float) -> float:
+        """Return the normalised stimulation of an applied current (eq. 2.7 as ERRATA corrects it)."""
+        return float(normalized_stimulation(current_mA, self.threshold_mA, self.saturation_mA))
+
+    def columns(self) -> dict:
+        """Return the closed-loop step's extra record columns (see :data:`fesrun.records.COLUMNS`)."""
+        cols = {
+            "theta_ref_deg": (np.float64, "deg", "reference: shank angle above the subject's rest (controller frame)"),
+            "theta_deg": (np.float64, "deg", "measured shank angle in the controller's frame"),
+            "u_command": (np.float64, "", "normalised stimulation the controller asked for (eq. 4.5)"),
+        }
+        for name in self.controller.estimate_names:
+            cols[f"est_{name}"] = (np.float64, ESTIMATE_UNITS.get(name, ""), f"controller estimate: {name}")
+        return cols
 
 
 def _same_lock(a: float, b: float) -> bool:

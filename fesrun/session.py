@@ -158,7 +158,9 @@ def _identified_subject(ident: Identification, subject_id: str, existing: Subjec
     previous = existing.stimulation if existing is not None else Stimulation(max_mA=person_max_mA)
     stimulation = replace(previous, frequency_Hz=protocol.stimulation["frequency_Hz"],
                           pulse_width_us=protocol.stimulation["pulse_width_us"])
-    return ident.subject(subject_id, stimulation, _provenance(results_path, protocol, ident.fits))
+    subject = ident.subject(subject_id, stimulation, _provenance(results_path, protocol, ident.fits))
+    # controller gains tuned for this participant stay theirs when the model is identified again
+    return replace(subject, control=existing.control) if existing is not None else subject
 
 
 def refit_session(results_path: str | Path, subjects_dir: str | Path = "subjects") -> IdentifyOutcome:
@@ -206,7 +208,8 @@ def refit_session(results_path: str | Path, subjects_dir: str | Path = "subjects
                            alternatives=ident.alternatives, plant=plant, protocol=protocol)
 
 
-def _stop_reason(exc: BaseException) -> str:
+def stop_reason(exc: BaseException) -> str:
+    """Return why a run stopped, for the session file and the message."""
     if isinstance(exc, KeyboardInterrupt):
         return "stopped by SIGTERM" if exc.args == ("SIGTERM",) else "stopped by Ctrl-C"
     return f"{type(exc).__name__}: {exc}"
@@ -272,7 +275,7 @@ def run_identify(prepared: PreparedSession, realtime: bool = False, progress: Pr
             store.set_attrs(identified_subject=subject_text(subject))
     except BaseException as exc:
         rig.stimulator.stop()                           # first, whatever happened
-        reason = _stop_reason(exc)
+        reason = stop_reason(exc)
         try:
             store.set_attrs(clamp_counts=rig.stimulator.clamp_counts)
         finally:

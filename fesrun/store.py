@@ -297,7 +297,7 @@ class SessionStore:
             Turns the raw encoder and load-cell columns into ``knee_deg`` and ``torque_Nm``.
         """
         self._check_open()
-        for name in COLUMNS:
+        for name in record.specs:
             if np.ndim(record.columns.get(name)) != 1:
                 raise ValueError(f"step {record.group}: column {name} is missing or not 1-D")
         with self._lock:
@@ -305,7 +305,7 @@ class SessionStore:
             group.attrs.update({name: encode_attr(value) for name, value in record.attrs.items()})
             group.attrs["status"] = "running"
             datasets = {}
-            for name, (dtype, units, description) in {**COLUMNS, **DERIVED}.items():
+            for name, (dtype, units, description) in {**record.specs, **DERIVED}.items():
                 ds = group.create_dataset(name, shape=(0,), maxshape=(None,), chunks=(CHUNK_ROWS,), dtype=dtype)
                 ds.attrs["units"] = units
                 ds.attrs["description"] = description
@@ -321,7 +321,7 @@ class SessionStore:
         """Write rows ``[stream.written, n)`` of every column: one append per dataset."""
         lo, cal = stream.written, stream.calibration
         cols = stream.record.columns   # read after ``filled``: rows below it are final in either copy
-        rows = {name: cols[name][lo:n] for name in COLUMNS}
+        rows = {name: cols[name][lo:n] for name in stream.record.specs}
         rows["knee_deg"] = np.degrees(cal.knee_rad(rows["encoder_counts"].astype(np.float64)))
         rows["torque_Nm"] = cal.torque_Nm(rows["force_N"])
         for name, ds in stream.datasets.items():

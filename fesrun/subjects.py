@@ -73,6 +73,8 @@ TOP_KEYS = [
     Key("source", "str", default="", help="where the values come from"),
     Key("knee", "mapping"), Key("activation", "mapping"), Key("stimulation", "mapping"),
     Key("fatigue", "mapping"), Key("identification", "mapping"),
+    Key("control", "mapping", help="controller settings tuned for this participant, per controller "
+                                   "(e.g. {pd: {kp: 1.9, kd: 0.5}}); checked by fesrun trial"),
 ]
 
 
@@ -105,6 +107,7 @@ class Subject:
     description: str = ""
     source: str = ""
     identification: dict = field(default_factory=dict)
+    control: dict = field(default_factory=dict)
 
     @property
     def is_complete(self) -> bool:
@@ -139,7 +142,7 @@ def _subject_from_document(doc: Document, require_model: bool) -> Subject:
                  f"stimulation.saturation_mA = {stim.saturation_mA:g} is above max_mA = {stim.max_mA:g}")
     subject = Subject(id=top["id"], knee=knee, Ta=act, stimulation=stim, fatigue=fat,
                       description=top["description"], source=top["source"],
-                      identification=top["identification"] or {})
+                      identification=top["identification"] or {}, control=top["control"] or {})
     if require_model and not subject.is_complete:
         missing = [name for name, ok in (("knee", knee is not None), ("activation", act is not None),
                                          ("stimulation.threshold_mA", stim.threshold_mA is not None),
@@ -187,6 +190,8 @@ def subject_to_dict(subject: Subject) -> dict:
     out["stimulation"] = {k: _sig(v) for k, v in asdict(subject.stimulation).items() if v is not None}
     if subject.fatigue is not None:
         out["fatigue"] = {k: _sig(v) for k, v in asdict(subject.fatigue).items()}
+    if subject.control:
+        out["control"] = subject.control
     if subject.identification:
         out["identification"] = subject.identification
     return out

@@ -156,7 +156,8 @@ class FatigueCompController:
                       "desired_activation", "nn_output")
 
     def __init__(self, dt_s: float, Ta: float, muscle: MuscleEstimator, nn: TwoLayerNN, k_s: float, alpha: float,
-                 k: float, velocity_cutoff_Hz: float, xd_rate_cutoff_Hz: float):
+                 k: float, velocity_cutoff_Hz: float, xd_rate_cutoff_Hz: float, freeze: bool = False):
+        self.freeze = freeze
         self.dt_s = dt_s
         self.Ta = Ta
         self.muscle = muscle
@@ -196,7 +197,9 @@ class FatigueCompController:
         x_d_dot = self.xd_rate.update(self.x_d)                              # filtered difference
         self.e_x = x_hat - self.x_d                                          # eq. 3.40
         u = x_hat + self.Ta * (x_d_dot + mu_hat * self.r - self.k * self.e_x)   # eq. 3.45, 2/w = Ta
-        self.nn.learn(y, self.r, self.dt_s)                                  # eq. 3.38, for the next sample
+        saturated = (u >= 1.0 and self.r > 0.0) or (u <= 0.0 and self.r < 0.0)
+        if not (saturated and self.freeze):
+            self.nn.learn(y, self.r, self.dt_s)                              # eq. 3.38, for the next sample
         return Command(clip_unit(u))
 
     def estimates(self) -> tuple:
@@ -229,6 +232,7 @@ KEYS: dict[str, list[Key]] = {
             help=f"standard deviation of the initial output weights ({_ASSUMED})"),
         Key("U_init", "number", default=1.0, lo=0.0,
             help=f"standard deviation of the initial hidden weights ({_ASSUMED})"),
+        Key("freeze", "bool", default=False, help="x"),
         Key("seed", "int", default=1, lo=0, help="seed of the initial weights (the same trial twice is the same)"),
         Key("velocity_cutoff_Hz", "number", default=10.0, lo=0.0, lo_open=True, hi=500.0,
             help="corner of the angle's filtered difference (q_dot), Hz"),
@@ -250,7 +254,8 @@ def build_fc(subject: Subject, dt_s: float, settings: dict) -> FatigueCompContro
                     s["U_init"], s["seed"])
     k = 1.0 / subject.Ta if s["k"] is None else s["k"]
     return FatigueCompController(dt_s, subject.Ta, MuscleEstimator(dt_s, subject.Ta, subject.fatigue), nn,
-                                 s["k_s"], s["alpha"], k, s["velocity_cutoff_Hz"], s["xd_rate_cutoff_Hz"])
+                                 s["k_s"], s["alpha"], k, s["velocity_cutoff_Hz"], s["xd_rate_cutoff_Hz"],
+                                 s["freeze"])
 
 
 BUILDERS = {"fc": build_fc}

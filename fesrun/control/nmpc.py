@@ -162,6 +162,9 @@ class NMPCController:
                                "solve_ms", "iterations", "cost")
         self._est = (0.0,) * len(self.estimate_names)
         self.infeasible_set_points: list[float] = []
+        # Compile the solver now (a few seconds, once per process), not in the first sample of a trial.
+        self.solver.solve(self._x0, self.p, self._x_des, 0.0)
+        self.solver.reset(0.0)
 
     def reset(self, t_s: float, theta_rad: float) -> None:
         self.muscle.reset()

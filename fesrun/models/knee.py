@@ -30,7 +30,7 @@ to them.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from types import SimpleNamespace
 
 import numpy as np
@@ -239,3 +239,24 @@ def static_stimulation_for_angle(phi: ArrayLike, p: KneeParams, fitness: float =
     muscle's strength).
     """
     return -relaxed_torque(phi, p) / (torque_length(phi, p) * fitness)
+
+
+STANDARD_GRAVITY = 9.80665   # m/s^2
+POUND_KG = 0.45359237
+
+
+def with_added_mass(p: KneeParams, mass_kg: float, lever_m: float) -> KneeParams:
+    r"""Return the knee parameters with a point mass added to the machine's arm at ``lever_m`` from the knee.
+
+    Section 4.3's fatigue trials add a 15 lb weight to the arm and tell the controller's model.
+    The mass moves with the shank, on its axis: it adds :math:`m r^2` to the inertia and
+    :math:`m g r` to the gravity moment, :math:`J' = 1/\alpha + m r^2`,
+    :math:`\alpha' = 1/J'`, :math:`\beta' = (m g l_c + m g r)\,\alpha'`; the muscle and passive
+    torques are unchanged.
+    """
+    if mass_kg == 0.0:
+        return p
+    inertia = 1.0 / p.alpha + mass_kg * lever_m ** 2
+    mgl = p.mgl + mass_kg * STANDARD_GRAVITY * lever_m
+    alpha = 1.0 / inertia
+    return replace(p, alpha=alpha, beta=mgl * alpha)

@@ -78,6 +78,14 @@ class Clock(Protocol):
         """Return once session time ``t_s`` has come; return how late that was, in s."""
 
 
+@runtime_checkable
+class Disturbance(Protocol):
+    """An external torque on the shank (simulated rigs: the taps of the disturbance trials)."""
+
+    def set_torque(self, torque_Nm: float) -> None:
+        """Apply ``torque_Nm`` in N m, extension positive, until changed."""
+
+
 @dataclass(frozen=True)
 class Calibration:
     """How raw sensor values map to the knee angle and torque.
@@ -119,6 +127,7 @@ class Rig:
     clock: Clock
     calibration: Calibration
     description: dict = field(default_factory=dict)
+    disturbance: Disturbance | None = None      # only where the rig can push the shank itself
 
     def close(self) -> None:
         """Stop stimulation and release whatever the devices hold."""

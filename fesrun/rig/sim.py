@@ -15,7 +15,9 @@ import numpy as np
 
 from ..errors import DeviceError
 from ..models import LegParams, normalized_stimulation, shank_angle
-from ..models.knee import SCALAR, anatomical_angle, load_cell_torque, rest_angle
+from dataclasses import replace
+
+from ..models.knee import SCALAR, anatomical_angle, load_cell_torque, rest_angle, with_added_mass
 from ..models.leg import rk4_step, rk4_step_muscle, scalar_rhs
 from ..subjects import Subject
 from .config import SimRigConfig
@@ -38,9 +40,9 @@ class SimPlant:
 
     def __init__(self, subject: Subject, substep_s: float = 1e-3, fixture_speed_rad_s: float = math.radians(90)):
         self.subject = subject
-        self.params: LegParams = subject.leg_params()
+        self.params: LegParams = subject.leg_params()    # what moves (the shank, plus any added mass)
         self._rhs = scalar_rhs(self.params)
-        self.knee = self.params.knee
+        self.knee = self.params.knee                      # the leg alone: sensors and rest angle
         self.threshold_mA = subject.stimulation.threshold_mA
         self.saturation_mA = subject.stimulation.saturation_mA
         self.substep_s = substep_s
@@ -49,6 +51,8 @@ class SimPlant:
         self.current_mA = 0.0
         self.u = 0.0                 # eq. 2.7 of current_mA
         self.locked = False
+        self.tau_ext_Nm = 0.0        # external torque on the free shank (a tap on the arm), extension positive
+        self.added_mass_kg = 0.0
         self._move = None            # (t0, phi0, phi1, duration) of the arm's current move
         self._arm_state = (0.0, 0.0, 0.0)
         self.x = (shank_angle(self.rest_angle(), self.knee.theta_eq), 0.0, 0.0, 1.0)
@@ -73,6 +77,16 @@ class SimPlant:
         return phi
 
     # -- inputs --------------------------------------------------------------------------------
+    def set_added_mass(self, mass_kg: float, lever_m: float) -> None:
+        """Hang ``mass_kg`` on the arm at ``lever_m`` from the knee: the free shank carries it.
+
+        A locked arm carries it itself, so the load cell (``self.knee``) never sees it.
+        """
+        self.added_mass_kg = mass_kg
+        moving = with_added_mass(self.subject.knee, mass_kg, lever_m)
+        self.params = replace(self.params, knee=moving)
+        self._rhs = scalar_rhs(self.params)
+
     def set_current(self, current_mA: float) -> None:
         """Apply a quadriceps current in mA from now on (eq. 2.7 maps it to ``u``)."""
         if current_mA != self.current_mA:
@@ -128,8 +142,9 @@ class SimPlant:
         else:
             x, f = self.x, self._rhs
             try:
+                ext = self.tau_ext_Nm
                 for _ in range(m):
-                    x = rk4_step(f, x, u, h)
+                    x = rk4_step(f, x, u, h, ext)
             except (OverflowError, ValueError) as exc:
                 raise DeviceError(f"the simulated leg diverged at t = {self.t:.3f} s ({exc}): the plant's "
                                   f"parameters don't give a stable leg here") from None
@@ -194,16 +209,32 @@ class SimSensors:
 
 
 class SimFixture:
-    """The machine's arm, locked at an angle or free."""
+    """The machine's arm, locked at an angle or free; weights can be hung on it."""
 
-    def __init__(self, plant: SimPlant):
+    def __init__(self, plant: SimPlant, lever_m: float):
         self.plant = plant
+        self.lever_m = lever_m
+
+    def add_mass(self, mass_kg: float) -> None:
+        """Hang ``mass_kg`` on the arm at the load cell's lever (replacing any earlier weight)."""
+        self.plant.set_added_mass(mass_kg, self.lever_m)
 
     def lock(self, knee_rad: float) -> None:
         self.plant.lock(knee_rad)
 
     def release(self) -> None:
         self.plant.release()
+
+
+class SimDisturbance:
+    """An external torque on the shank: the experimenter tapping the arm (section 4.3, Fig. 4.4)."""
+
+    def __init__(self, plant: SimPlant):
+        self.plant = plant
+
+    def set_torque(self, torque_Nm: float) -> None:
+        """Apply ``torque_Nm`` (extension positive) from now on; 0 removes it."""
+        self.plant.tau_ext_Nm = float(torque_Nm)
 
 
 class SimClock:
@@ -272,7 +303,8 @@ def make_sim_rig(plant_subject: Subject, config: SimRigConfig, limits: Stimulati
     device = SimStimulator(plant, config.quadriceps_channel, config.current_resolution_mA, config.channels)
     rig = Rig(stimulator=SafeStimulator(device, limits, clock),
               sensors=SimSensors(plant, calibration, config.load_cell_noise_N, np.random.default_rng(seed)),
-              fixture=SimFixture(plant), clock=clock, calibration=calibration,
+              fixture=SimFixture(plant, calibration.lever_m), clock=clock, calibration=calibration,
+              disturbance=SimDisturbance(plant),
               description={"kind": "sim", "plant": plant_subject.id, "seed": seed, "realtime": realtime,
                            **config.as_dict()})
     rig.plant = plant   # for tests and benchmarks only; the runner never looks
