@@ -65,9 +65,9 @@ def check_recovery(identified, plant):
 
 
 @pytest.mark.parametrize("name", VIRTUAL)
-def test_virtual_participants_are_recovered_with_the_builtin_protocol(name, tmp_path):
+def test_virtual_participants_are_recovered_with_the_builtin_protocol(name, identified):
     plant_path = find_virtual_subject(name)
-    outcome = identify(plant_path, builtin_protocol("identify"), tmp_path, seed=11)
+    outcome = identified(name)          # the built-in protocol, seed 11 (tests/conftest.py)
     check_recovery(outcome.subject, load_subject(plant_path))
     assert outcome.subject_path.is_file()
     written = load_subject(outcome.subject_path)          # the file holds the fit, to 7 digits

@@ -1,0 +1,82 @@
+"""Closed-loop trials end to end on the simulator, after a real identification (the issue's must-show).
+
+The controllers use the identified subject file; the plant is the virtual participant's true
+model, so every trial has the model mismatch of a fitted model.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from fesrun.protocols import builtin_protocol
+from fesrun.store import open_session
+from fesrun.trial import prepare_trial, run_trial
+
+VIRTUAL = ["P1", "P2", "P3", "SCI1"]
+
+
+def trial(identified, name, controller, protocol, tmp_path, seed=2, **overrides):
+    subjects = identified(name).subject_path.parent
+    prepared = prepare_trial(controller, name, builtin_protocol(protocol), seed=seed, subjects_dir=subjects,
+                             results_dir=tmp_path / "results", overrides=overrides)
+    return run_trial(prepared)
+
+
+@pytest.mark.parametrize("name", ["P1", "P2", "P3"])
+def test_nmpc_regulates_40_deg_within_1_deg_after_identification(name, identified, tmp_path):
+    outcome = trial(identified, name, "nmpc", "regulation-40", tmp_path)
+    m = outcome.metrics
+    assert m["ssrms_deg"] <= 1.0, m
+    # it did reach the set point, with stimulation, and the solver kept to its budget
+    assert m["rms_current_mA"] > 10.0
+    assert m["solve_ms"]["iterations_mean"] <= 2.0
+    # the file holds what the metrics were computed from: recompute the steady-state RMS from it
+    session = open_session(outcome.results_path)
+    step = session.steps["01_regulation"]
+    t = step.columns["t_s"] - step.columns["t_s"][0]
+    window = (t >= 10.0) & (t < 30.0)
+    error = step.columns["theta_deg"][window] - step.columns["theta_ref_deg"][window]
+    assert math.sqrt(np.mean(error ** 2)) == pytest.approx(m["ssrms_deg"], rel=1e-9)
+    assert np.all(step.columns["theta_ref_deg"][window] == pytest.approx(40.0))
+    assert session.attrs["status"] == "complete"
+    assert session.attrs["metrics"]["summary"]["ssrms_deg"] == pytest.approx(m["ssrms_deg"])
+
+
+def test_nmpc_chapter4_formulation_is_available_and_reported(identified, tmp_path):
+    """The published formulation runs too; without the offset-free correction a fitted model leaves an offset."""
+    default = trial(identified, "P1", "nmpc", "regulation-40", tmp_path).metrics
+    plain = trial(identified, "P1", "nmpc", "regulation-40", tmp_path, formulation="chapter4",
+                  offset_free=False).metrics
+    assert plain["ssrms_deg"] > default["ssrms_deg"]
+    assert plain["ssrms_deg"] < 10.0          # still regulating, as the source's 0.84-1.71 deg show
+
+
+def test_nmpc_holds_sci1_within_1_deg_for_as_long_as_fes_alone_can(identified, tmp_path):
+    """SCI1 (Table 6.1: T_f = 2.9 s, mu_min = 0) can't hold 40 deg for 20 s by FES alone: the muscle
+    fatigues until full stimulation no longer suffices (why chapters 5-6 add a motor). Until the
+    controller's own equilibrium demand reaches full stimulation it holds within 1 deg; after that it
+    stimulates fully (the error is physics, not control), and the trial warns about it."""
+    outcome = trial(identified, "SCI1", "nmpc", "regulation-40", tmp_path)
+    step = open_session(outcome.results_path).steps["01_regulation"].columns
+    t = step["t_s"] - step["t_s"][0]
+    error = step["theta_deg"] - step["theta_ref_deg"]
+    exhausted = np.flatnonzero((t >= 5.0) & (step["est_u_des"] >= 1.0))
+    assert exhausted.size, "SCI1 was expected to fatigue beyond what FES can hold"
+    t_exhausted = t[exhausted[0]]
+    assert t_exhausted > 14.0                      # ~ (1 - a_eq) T_f / a_eq: it lasts, then it can't
+    feasible = (t >= 10.0) & (t < t_exhausted)
+    assert math.sqrt(np.mean(error[feasible] ** 2)) <= 1.0
+    later = t >= t_exhausted + 1.0
+    assert np.all(step["u_command"][later] > 0.75)  # near full stimulation: doing what it can
+    assert any("can't hold" in w for w in outcome.warnings)
+
+
+def test_nmpc_regulates_sci1_at_a_set_point_it_can_sustain(identified, tmp_path):
+    protocol = tmp_path / "regulation-10.yaml"
+    protocol.write_text(builtin_protocol("regulation-40").read_text().replace("[5, 40]", "[5, 10]"))
+    subjects = identified("SCI1").subject_path.parent
+    prepared = prepare_trial("nmpc", "SCI1", protocol, seed=3, subjects_dir=subjects, results_dir=tmp_path)
+    assert run_trial(prepared).metrics["ssrms_deg"] <= 1.0
