@@ -75,8 +75,12 @@ def test_nmpc_holds_sci1_within_1_deg_for_as_long_as_fes_alone_can(identified, t
 
 
 def test_nmpc_regulates_sci1_at_a_set_point_it_can_sustain(identified, tmp_path):
-    protocol = tmp_path / "regulation-10.yaml"
-    protocol.write_text(builtin_protocol("regulation-40").read_text().replace("[5, 40]", "[5, 10]"))
+    """15 deg needs a * mu = 0.04, which SCI1's fatigue dynamics sustain (mu settles near 0.55).
+
+    (Below ~12 deg the activation SCI1 needs lies within one 1 mA step above threshold -- the
+    RehaStim2 sets whole mA -- so no controller can hold such a set point smoothly.)"""
+    protocol = tmp_path / "regulation-15.yaml"
+    protocol.write_text(builtin_protocol("regulation-40").read_text().replace("[5, 40]", "[5, 15]"))
     subjects = identified("SCI1").subject_path.parent
     prepared = prepare_trial("nmpc", "SCI1", protocol, seed=3, subjects_dir=subjects, results_dir=tmp_path)
     assert run_trial(prepared).metrics["ssrms_deg"] <= 1.0

@@ -156,8 +156,7 @@ class FatigueCompController:
                       "desired_activation", "nn_output")
 
     def __init__(self, dt_s: float, Ta: float, muscle: MuscleEstimator, nn: TwoLayerNN, k_s: float, alpha: float,
-                 k: float, velocity_cutoff_Hz: float, xd_rate_cutoff_Hz: float, freeze: bool = False):
-        self.freeze = freeze
+                 k: float, velocity_cutoff_Hz: float, xd_rate_cutoff_Hz: float):
         self.dt_s = dt_s
         self.Ta = Ta
         self.muscle = muscle
@@ -197,9 +196,7 @@ class FatigueCompController:
         x_d_dot = self.xd_rate.update(self.x_d)                              # filtered difference
         self.e_x = x_hat - self.x_d                                          # eq. 3.40
         u = x_hat + self.Ta * (x_d_dot + mu_hat * self.r - self.k * self.e_x)   # eq. 3.45, 2/w = Ta
-        saturated = (u >= 1.0 and self.r > 0.0) or (u <= 0.0 and self.r < 0.0)
-        if not (saturated and self.freeze):
-            self.nn.learn(y, self.r, self.dt_s)                              # eq. 3.38, for the next sample
+        self.nn.learn(y, self.r, self.dt_s)                                  # eq. 3.38, for the next sample
         return Command(clip_unit(u))
 
     def estimates(self) -> tuple:
@@ -222,7 +219,7 @@ KEYS: dict[str, list[Key]] = {
         Key("hidden_neurons", "int", default=10, lo=1, hi=200, help=f"hidden-layer size N2 ({_ASSUMED})"),
         Key("gamma_W", "number", default=2.0, lo=0.0,
             help=f"adaptation gain of the output weights, Gamma_1 = gamma_W I of eq. 3.38 ({_ASSUMED})"),
-        Key("gamma_U", "number", default=1.0, lo=0.0,
+        Key("gamma_U", "number", default=2.0, lo=0.0,
             help=f"adaptation gain of the hidden weights, Gamma_2 = gamma_U I of eq. 3.38 ({_ASSUMED})"),
         Key("W_bound", "number", default=10.0, lo=0.0, lo_open=True,
             help=f"Frobenius bound of the output weights, Property 2 ({_ASSUMED})"),
@@ -232,7 +229,6 @@ KEYS: dict[str, list[Key]] = {
             help=f"standard deviation of the initial output weights ({_ASSUMED})"),
         Key("U_init", "number", default=1.0, lo=0.0,
             help=f"standard deviation of the initial hidden weights ({_ASSUMED})"),
-        Key("freeze", "bool", default=False, help="x"),
         Key("seed", "int", default=1, lo=0, help="seed of the initial weights (the same trial twice is the same)"),
         Key("velocity_cutoff_Hz", "number", default=10.0, lo=0.0, lo_open=True, hi=500.0,
             help="corner of the angle's filtered difference (q_dot), Hz"),
@@ -254,8 +250,7 @@ def build_fc(subject: Subject, dt_s: float, settings: dict) -> FatigueCompContro
                     s["U_init"], s["seed"])
     k = 1.0 / subject.Ta if s["k"] is None else s["k"]
     return FatigueCompController(dt_s, subject.Ta, MuscleEstimator(dt_s, subject.Ta, subject.fatigue), nn,
-                                 s["k_s"], s["alpha"], k, s["velocity_cutoff_Hz"], s["xd_rate_cutoff_Hz"],
-                                 s["freeze"])
+                                 s["k_s"], s["alpha"], k, s["velocity_cutoff_Hz"], s["xd_rate_cutoff_Hz"])
 
 
 BUILDERS = {"fc": build_fc}

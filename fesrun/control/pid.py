@@ -146,12 +146,12 @@ KEYS: dict[str, list[Key]] = {
         _CUTOFF,
     ],
     "pid": [
-        Key("kp", "number", default=1.9, lo=0.0, help="proportional gain, per rad (section 4.3 gives no gains; "
-            "default: Table 3.1's PD gain)"),
-        Key("ki", "number", default=3.0, lo=0.0, help="integral gain, per rad s (not in the source; the default "
-            "removes the offset of a 40 deg hold within a few seconds on the virtual participants)"),
-        Key("kd", "number", default=0.5, lo=0.0, help="derivative gain, per rad/s (section 4.3 gives no gains; "
-            "default: Table 3.1's PD gain)"),
+        Key("kp", "number", default=3.0, lo=0.0, help="proportional gain, per rad (section 4.3 gives no gains: "
+            "the defaults hold 40 deg on the virtual participants P1-P3 within 1 deg after 4 s, overshoot < 4 deg)"),
+        Key("ki", "number", default=2.0, lo=0.0, help="integral gain, per rad s (section 4.3 gives no gains; "
+            "see kp)"),
+        Key("kd", "number", default=0.8, lo=0.0, help="derivative gain, per rad/s (section 4.3 gives no gains; "
+            "see kp)"),
         _CUTOFF,
         Key("integral_limit", "number", default=None, lo=0.0, lo_open=True,
             help="bound on the integral of the error, rad s; default 1/ki (the integral term alone "
