@@ -402,7 +402,8 @@ def load_protocol(path: str | Path, known: set[str] | None = None, text: str | N
     text : str, optional
         File contents to use instead of reading ``path``.
     purpose : str
-        ``"identify"`` or ``"trial"``: which step kinds the protocol may hold.
+        ``"identify"`` or ``"trial"``: which step kinds the protocol may hold; ``"auto"``: a trial
+        protocol if it holds a trial step.
 
     Raises
     ------
@@ -421,8 +422,13 @@ def load_protocol(path: str | Path, known: set[str] | None = None, text: str | N
             doc.fail(("steps", s.index), f"steps[{s.index}]: the name {s.name!r} is already used by "
                                          f"steps[{seen[s.name]}]; give each step a distinct name")
         seen[s.name] = s.index
+    if purpose == "auto":           # `protocol check`: whichever the steps say
+        purpose = "trial" if any(step.kind in TRIAL_ONLY for step in steps) else "identify"
     _check_purpose(doc, steps, purpose)
-    _check_dependencies(doc, steps, known or set())
+    known = set(known or ())
+    if purpose == "trial":          # a trial always runs with an identified subject file
+        known |= {NEEDS_RECRUITMENT, NEEDS_MODEL}
+    _check_dependencies(doc, steps, known)
     return Protocol(path=str(path), name=top["name"], description=top["description"], sample_rate_Hz=rate,
                     stimulation=stim, steps=tuple(steps), text=doc.text, controller=top["controller"] or {})
 

@@ -68,7 +68,7 @@ def check_protocol(path: str | Path, subject_path: str | Path | None = None) -> 
     known: set = set()
     if subject_path is not None:
         known = Identification(base=load_subject(subject_path, require_model=False)).known_for_protocol()
-    protocol = load_protocol(path, known=known)
+    protocol = load_protocol(path, known=known, purpose="auto")
     return protocol, summarize(protocol)
 
 

@@ -3,10 +3,17 @@
 # about, then a 30 s isometric contraction. The second contraction's torque, normalised by the
 # first one's peak, integrated over time is the normalised torque-time integral (ntti_s; lower
 # means more fatigue). Run it once per controller on a rested participant (separate days).
+#
+# The NMPC runs as section 4.3 ran it: chapter 4's formulation, which knows nothing of fatigue and
+# so lets the error grow as the muscle tires instead of raising the current. With fesrun's default
+# NMPC (fitness in the prediction + offset-free correction, `--set formulation=fatigue --set
+# offset_free=true`) the NMPC holds the angle as tightly as PID does and fatigues the muscle as much.
 name: fatigue-comparison
 description: 2 s contraction, 60 s regulation at 40 deg with 15 lb added, 30 s contraction (Fig. 4.5).
 sample_rate_Hz: 100
 stimulation: {channel: 1, frequency_Hz: 35, pulse_width_us: 400, max_mA: 80}
+controller:
+  nmpc: {formulation: chapter4, offset_free: false}
 steps:
   - contraction: {name: before, knee_deg: 60, current_mA: saturation, settle_s: 2, duration_s: 2}
   - closed_loop:

@@ -84,3 +84,15 @@ def test_nmpc_regulates_sci1_at_a_set_point_it_can_sustain(identified, tmp_path)
     subjects = identified("SCI1").subject_path.parent
     prepared = prepare_trial("nmpc", "SCI1", protocol, seed=3, subjects_dir=subjects, results_dir=tmp_path)
     assert run_trial(prepared).metrics["ssrms_deg"] <= 1.0
+
+
+def test_fatigue_comparison_nmpc_leaves_less_fatigue_than_pid(identified, tmp_path):
+    """Section 4.3: after 60 s at 40 deg with 15 lb added, the NMPC (as the source ran it) leaves a
+    higher normalised torque-time integral than PID, which holds the angle better by stimulating more."""
+    nmpc = trial(identified, "P1", "nmpc", "fatigue-comparison", tmp_path, seed=4).metrics
+    pid = trial(identified, "P1", "pid", "fatigue-comparison", tmp_path, seed=4).metrics
+    assert nmpc["ntti_s"] > pid["ntti_s"]
+    assert nmpc["rms_current_mA"] < pid["rms_current_mA"]
+    assert pid["ssrms_deg"] < nmpc["ssrms_deg"]            # the price: 3.70 vs 6.17 deg in the source
+    for m in (nmpc, pid):                                 # the weight made it a fatiguing task
+        assert 5.0 < m["ntti_s"] < 30.0 and m["final_fitness"] < 0.9

@@ -33,11 +33,10 @@ the next sample, shifted by one sample interval.
 
 The model is any pair of numba-compiled functions ``f(x, u, p, dx)`` and ``jac(x, u, p, A, B)``
 writing into their last arguments (``p`` a float64 parameter vector), so the knee NMPC (3 or 4
-states, one input) and the hybrid DCA (4 states, two inputs) share this code. The solver's kernels
-take the model functions as first-class function arguments (:data:`F_TYPE`, :data:`JAC_TYPE`): they
-are compiled once and cached on disk (``cache=True``), and each model only adds a one-line wrapper
-that numba compiles at its first use in a process (a fraction of a second). Written as plain loops
-so they read like the algorithm.
+states, one input) and the hybrid DCA (4 states, two inputs) share this code. The kernels that call
+the model are compiled with numba as closures over it, so the model is inlined into the loops (the
+first use of a model in a process compiles them); the model-independent helpers are cached on disk.
+Written as plain loops so they read like the algorithm.
 """
 
 from __future__ import annotations
@@ -51,11 +50,7 @@ from numba import types
 
 ADAPTIVE, EXPLICIT = "adaptive", "explicit"
 
-_V, _M = types.float64[::1], types.float64[:, ::1]
-F_TYPE = types.FunctionType(types.void(_V, _V, _V, _V))
-"""numba type of ``f(x, u, p, dx)``: C-contiguous float64 vectors."""
-JAC_TYPE = types.FunctionType(types.void(_V, _V, _V, _M, _M))
-"""numba type of ``jac(x, u, p, A, B)``: ``A`` (nx x nx) and ``B`` (nx x nu) C-contiguous."""
+_M = types.float64[:, ::1]
 
 # the packed settings vector handed to the kernel (one array instead of six arguments)
 _H, _TOL, _STEP_MIN, _STEP_MAX, _SPREAD, _ADAPTIVE = range(6)
@@ -150,13 +145,13 @@ class SolveStats:
 # ``prob`` = (p, Xd, Ud, Q, R, P): the problem data every stage needs. Xd, Ud have one row (a constant
 # target) or one row per grid point.
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def _row(D, k):
     """Row of the desired trajectory ``D`` at grid point ``k`` (a single row is constant)."""
     return k if D.shape[0] > 1 else 0
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def _quad(W, Y, k, Yd, kd):
     """(Y[k] - Yd[kd])^T W (Y[k] - Yd[kd]): one term of eq. 4.8."""
     s = 0.0
@@ -167,90 +162,11 @@ def _quad(W, Y, k, Yd, kd):
     return s
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def _stage(X, U, k, prob):
     """The integrand l(x_k, u_k) of eq. 4.8."""
     p, Xd, Ud, Q, R, P = prob
     return _quad(Q, X, k, Xd, _row(Xd, k)) + _quad(R, U, k, Ud, _row(Ud, k))
-
-
-@nb.njit(cache=True)
-def _forward(f, x0, U, prob, h, X, XT, k1, k2):
-    """Heun's method on the grid (XT holds the predictors); return the discretised cost J.
-
-    The trapezoid sum is accumulated as the states appear, so no second pass over the trajectory.
-    """
-    p, Xd, Ud, Q, R, P = prob
-    n, nx = U.shape[0], X.shape[1]
-    for i in range(nx):
-        X[0, i] = x0[i]
-    J = 0.5 * h * _stage(X, U, 0, prob)
-    for k in range(n - 1):
-        f(X[k], U[k], p, k1)
-        for i in range(nx):
-            XT[k, i] = X[k, i] + h * k1[i]
-        f(XT[k], U[k + 1], p, k2)
-        for i in range(nx):
-            X[k + 1, i] = X[k, i] + 0.5 * h * (k1[i] + k2[i])
-        J += (0.5 if k + 1 == n - 1 else 1.0) * h * _stage(X, U, k + 1, prob)
-    return J + _quad(P, X, n - 1, Xd, _row(Xd, n - 1))
-
-
-@nb.njit(cache=True)
-def _gradient(jac, X, XT, U, prob, h, G, lam, v, m, A, B):
-    """Exact gradient G = dJ/dU of the discretised cost: the adjoint of Heun's step, backward.
-
-    With A1, B1 the Jacobians at (x_k, u_k) and A2, B2 at the predictor (x~_k, u_{k+1}):
-    m = A2^T lam_{k+1}, v = lam_{k+1} + h m, then u_{k+1} gets (h/2) B2^T lam_{k+1}, u_k gets
-    (h/2) B1^T v, and lam_k = h w_k l_x + lam_{k+1} + (h/2)(m + A1^T v).
-    """
-    p, Xd, Ud, Q, R, P = prob
-    n, nx, nu = U.shape[0], X.shape[1], U.shape[1]
-    for k in range(n):                       # the integrand's own term, h w_k l_u
-        w = 0.5 if (k == 0 or k == n - 1) else 1.0
-        kd = _row(Ud, k)
-        for i in range(nu):
-            s = 0.0
-            for j in range(nu):
-                s += 2.0 * R[i, j] * (U[k, j] - Ud[kd, j])
-            G[k, i] = h * w * s
-    kd = _row(Xd, n - 1)
-    for i in range(nx):                      # lambda_N = V_x + h w_N l_x
-        s = 0.0
-        for j in range(nx):
-            s += 2.0 * (P[i, j] + 0.5 * h * Q[i, j]) * (X[n - 1, j] - Xd[kd, j])
-        lam[i] = s
-    for k in range(n - 2, -1, -1):
-        jac(XT[k], U[k + 1], p, A, B)        # predictor stage
-        for i in range(nx):
-            s = 0.0
-            for j in range(nx):
-                s += A[j, i] * lam[j]
-            m[i] = s
-        for i in range(nu):
-            s = 0.0
-            for j in range(nx):
-                s += B[j, i] * lam[j]
-            G[k + 1, i] += 0.5 * h * s
-        for i in range(nx):
-            v[i] = lam[i] + h * m[i]
-        jac(X[k], U[k], p, A, B)             # corrector stage at x_k
-        for i in range(nu):
-            s = 0.0
-            for j in range(nx):
-                s += B[j, i] * v[j]
-            G[k, i] += 0.5 * h * s
-        w = 0.5 if k == 0 else 1.0
-        kd = _row(Xd, k)
-        for i in range(nx):
-            s = 0.0
-            lx = 0.0
-            for j in range(nx):
-                s += A[j, i] * v[j]
-                lx += 2.0 * Q[i, j] * (X[k, j] - Xd[kd, j])
-            m[i] = lam[i] + 0.5 * h * (m[i] + s) + h * w * lx
-        for i in range(nx):
-            lam[i] = m[i]
 
 
 @nb.njit(cache=True)
@@ -292,44 +208,24 @@ def _work_size(n: int, nx: int, nu: int) -> int:
 
 
 @nb.njit(cache=True)
-def _trial(f, j, alpha, x0, U, S, prob, h, umin, umax, Xs, XTs, Us, k1, k2):
-    """Project the step ``alpha`` into slot ``j``, integrate it, return its cost."""
-    _project(U, S, alpha, umin, umax, Us[j])
-    return _forward(f, x0, Us[j], prob, h, Xs[j], XTs[j], k1, k2)
+def _parabola_step(a1, a2, a3, J1, J2, J3, step_min, step_max):
+    """The adaptive line search's choice from its three trial steps (GRAMPC's parabolic fit).
 
-
-@nb.njit(cache=True)
-def _adaptive_step(f, alpha, x0, U, S, prob, h, umin, umax, opts, Xs, XTs, Us, k1, k2):
-    """Adaptive line search: the vertex of the parabola through J(alpha/spread), J(alpha), J(alpha*spread).
-
-    Returns (step, its cost, slot holding its trajectory). The vertex is clipped to the three
-    steps' interval and to [step_min, step_max]; when it lands on a trial step, that trial's
-    trajectory is reused, and when the parabola misleads (the vertex is worse than a trial step),
-    the best trial step is taken.
+    Returns (step, slot of the best trial, its cost): the vertex of the parabola through the three
+    points, clipped to their interval and to [step_min, step_max]; the best trial if the parabola
+    is not convex.
     """
-    spread = opts[_SPREAD]
-    a1, a2, a3 = alpha / spread, alpha, alpha * spread
-    J1 = _trial(f, 0, a1, x0, U, S, prob, h, umin, umax, Xs, XTs, Us, k1, k2)
-    J2 = _trial(f, 1, a2, x0, U, S, prob, h, umin, umax, Xs, XTs, Us, k1, k2)
-    J3 = _trial(f, 2, a3, x0, U, S, prob, h, umin, umax, Xs, XTs, Us, k1, k2)
-    den = (a1 - a2) * (a1 - a3) * (a2 - a3)
-    ca = (a3 * (J2 - J1) + a2 * (J1 - J3) + a1 * (J3 - J2)) / den
-    cb = (a3 * a3 * (J1 - J2) + a2 * a2 * (J3 - J1) + a1 * a1 * (J2 - J3)) / den
     if J1 <= J2 and J1 <= J3:
         best, J_best, a_best = 0, J1, a1
     elif J2 <= J3:
         best, J_best, a_best = 1, J2, a2
     else:
         best, J_best, a_best = 2, J3, a3
+    den = (a1 - a2) * (a1 - a3) * (a2 - a3)
+    ca = (a3 * (J2 - J1) + a2 * (J1 - J3) + a1 * (J3 - J2)) / den
+    cb = (a3 * a3 * (J1 - J2) + a2 * a2 * (J3 - J1) + a1 * a1 * (J2 - J3)) / den
     alpha = min(max(-cb / (2.0 * ca), a1), a3) if ca > 0.0 else a_best
-    alpha = min(max(alpha, opts[_STEP_MIN]), opts[_STEP_MAX])
-    for j, a, Jj in ((0, a1, J1), (1, a2, J2), (2, a3, J3)):
-        if alpha == a:
-            return alpha, Jj, j
-    Jn = _trial(f, 3, alpha, x0, U, S, prob, h, umin, umax, Xs, XTs, Us, k1, k2)
-    if Jn > J_best:
-        return a_best, J_best, best
-    return alpha, Jn, 3
+    return min(max(alpha, step_min), step_max), best, J_best
 
 
 @nb.njit(cache=True)
@@ -350,79 +246,6 @@ def _bb_step(alpha, first, U, S, Uprev, Sprev):
     return alpha
 
 
-_SOLVE_SIG = types.Tuple((types.float64, types.int64, types.boolean))(
-    F_TYPE, JAC_TYPE, _V, _V, _M, _M, _M, _M, _M, _V, _V, _V, types.int64, _M, _M, _V)
-
-
-@nb.njit(_SOLVE_SIG, cache=True)
-def _solve_kernel(f, jac, x0, p, Xd, Ud, Q, R, P, umin, umax, opts, max_iter, U, X, work):
-    """Run up to ``max_iter`` projected-gradient iterations on U (and its states X) in place.
-
-    ``opts`` = (h, tolerance, step_min, step_max, spread, adaptive); ``work`` the workspace.
-    Returns (cost, iterations, converged).
-    """
-    n, nx, nu = U.shape[0], X.shape[1], U.shape[1]
-    h, tol, adaptive = opts[_H], opts[_TOL], opts[_ADAPTIVE] != 0.0
-    prob = (p, Xd, Ud, Q, R, P)
-    Xs, XTs, Us, GS, vec, A, B = _views(work, n, nx, nu)
-    XT, G, S, Uprev, Sprev = XTs[4], GS[0], GS[1], GS[2], GS[3]
-    k1, k2, lam, v, m = vec[0], vec[1], vec[2], vec[3], vec[4]
-    J = _forward(f, x0, U, prob, h, X, XT, k1, k2)
-    converged = False
-    stale = True                             # the gradient must be recomputed (U moved)
-    it = 0
-    while it < max_iter:
-        it += 1
-        if stale:
-            _gradient(jac, X, XT, U, prob, h, G, lam, v, m, A, B)
-            for k in range(n):
-                for i in range(nu):
-                    S[k, i] = -G[k, i] / h       # -H_u: the continuous gradient's scale
-        alpha = work[_STEP]
-        if adaptive:
-            alpha, Jn, j = _adaptive_step(f, alpha, x0, U, S, prob, h, umin, umax, opts, Xs, XTs, Us, k1, k2)
-            if Jn > J:
-                # no descent along the projected arc at these steps: keep U, try smaller steps next time
-                work[_STEP] = max(alpha / (opts[_SPREAD] ** 2), opts[_STEP_MIN])
-                stale = False
-                continue
-        else:
-            alpha = _bb_step(alpha, it == 1, U, S, Uprev, Sprev)
-            alpha = min(max(alpha, opts[_STEP_MIN]), opts[_STEP_MAX])
-            j = 3
-            Jn = _trial(f, j, alpha, x0, U, S, prob, h, umin, umax, Xs, XTs, Us, k1, k2)
-        work[_STEP] = alpha
-        U[:, :] = Us[j]
-        X[:, :] = Xs[j]
-        XT[:, :] = XTs[j]
-        stale = True
-        change = abs(J - Jn)
-        J = Jn
-        if change <= tol * max(1.0, abs(J)):
-            converged = True
-            break
-    return J, it, converged
-
-
-@nb.njit(types.float64(F_TYPE, _V, _V, _M, _M, _M, _M, _M, types.float64, _M), cache=True)
-def _cost_kernel(f, x0, p, Xd, Ud, Q, R, P, h, U):
-    """The discretised cost of ``U`` from ``x0`` (scratch allocated: for tests, not the loop)."""
-    n, nx = U.shape[0], x0.shape[0]
-    X, XT, vec = np.empty((n, nx)), np.empty((n - 1, nx)), np.empty((2, nx))
-    return _forward(f, x0, U, (p, Xd, Ud, Q, R, P), h, X, XT, vec[0], vec[1])
-
-
-@nb.njit(types.void(F_TYPE, JAC_TYPE, _V, _V, _M, _M, _M, _M, _M, types.float64, _M, _M), cache=True)
-def _gradient_kernel(f, jac, x0, p, Xd, Ud, Q, R, P, h, U, G):
-    """G = dJ/dU of :func:`_cost_kernel` at ``U`` (scratch allocated: for tests, not the loop)."""
-    n, nx, nu = U.shape[0], x0.shape[0], U.shape[1]
-    X, XT, vec = np.empty((n, nx)), np.empty((n - 1, nx)), np.empty((5, nx))
-    A, B = np.empty((nx, nx)), np.empty((nx, nu))
-    prob = (p, Xd, Ud, Q, R, P)
-    _forward(f, x0, U, prob, h, X, XT, vec[0], vec[1])
-    _gradient(jac, X, XT, U, prob, h, G, vec[2], vec[3], vec[4], A, B)
-
-
 @nb.njit(types.void(_M), cache=True)
 def _shift_one(U):
     """U[k] = U[k + 1], the last input held (a numba call costs less than the numpy slice copy)."""
@@ -431,10 +254,10 @@ def _shift_one(U):
             U[k, i] = U[k + 1, i]
 
 
-# -- per model: one-line wrappers that hand the model's functions to the cached kernels -------------
+# -- the model's kernels ----------------------------------------------------------------------------
 
 class CompiledModel(NamedTuple):
-    """The solver's entry points for one model (each compiled by numba at its first call)."""
+    """The solver's kernels for one model (each compiled by numba at its first call)."""
 
     solve: object
     cost: object
@@ -442,25 +265,185 @@ class CompiledModel(NamedTuple):
 
 
 def _compile(f, jac) -> CompiledModel:
-    """Return the entry points for the model ``f``, ``jac``.
+    """Return the solver's kernels for the model ``f``, ``jac``.
 
-    Only these wrappers are compiled per process: numba turns ``f`` and ``jac`` into function
-    pointers for the kernels (whose signatures fix :data:`F_TYPE`, :data:`JAC_TYPE`).
+    Closures, so numba inlines the model into the loops (a first-class function argument would
+    let numba cache these to disk, but costs ~40 ns per call with array arguments: twice the
+    solve time); the model-independent helpers above are cached.
     """
 
     @nb.njit
+    def forward(x0, U, prob, h, X, XT, k1, k2):
+        """Heun's method on the grid (XT holds the predictors); return the discretised cost J.
+
+        The trapezoid sum is accumulated as the states appear: no second pass over the trajectory.
+        """
+        p, Xd, Ud, Q, R, P = prob
+        n, nx = U.shape[0], X.shape[1]
+        for i in range(nx):
+            X[0, i] = x0[i]
+        J = 0.5 * h * _stage(X, U, 0, prob)
+        for k in range(n - 1):
+            f(X[k], U[k], p, k1)
+            for i in range(nx):
+                XT[k, i] = X[k, i] + h * k1[i]
+            f(XT[k], U[k + 1], p, k2)
+            for i in range(nx):
+                X[k + 1, i] = X[k, i] + 0.5 * h * (k1[i] + k2[i])
+            J += (0.5 if k + 1 == n - 1 else 1.0) * h * _stage(X, U, k + 1, prob)
+        return J + _quad(P, X, n - 1, Xd, _row(Xd, n - 1))
+
+    @nb.njit
+    def gradient(X, XT, U, prob, h, G, lam, v, m, A, B):
+        """Exact gradient G = dJ/dU of the discretised cost: the adjoint of Heun's step, backward.
+
+        With A1, B1 the Jacobians at (x_k, u_k) and A2, B2 at the predictor (x~_k, u_{k+1}):
+        m = A2^T lam_{k+1}, v = lam_{k+1} + h m; u_{k+1} gets (h/2) B2^T lam_{k+1}, u_k gets
+        (h/2) B1^T v, and lam_k = h w_k l_x + lam_{k+1} + (h/2)(m + A1^T v).
+        """
+        p, Xd, Ud, Q, R, P = prob
+        n, nx, nu = U.shape[0], X.shape[1], U.shape[1]
+        for k in range(n):                       # the integrand's own term, h w_k l_u
+            w = 0.5 if (k == 0 or k == n - 1) else 1.0
+            kd = _row(Ud, k)
+            for i in range(nu):
+                s = 0.0
+                for j in range(nu):
+                    s += 2.0 * R[i, j] * (U[k, j] - Ud[kd, j])
+                G[k, i] = h * w * s
+        kd = _row(Xd, n - 1)
+        for i in range(nx):                      # lambda_N = V_x + h w_N l_x
+            s = 0.0
+            for j in range(nx):
+                s += 2.0 * (P[i, j] + 0.5 * h * Q[i, j]) * (X[n - 1, j] - Xd[kd, j])
+            lam[i] = s
+        for k in range(n - 2, -1, -1):
+            jac(XT[k], U[k + 1], p, A, B)        # predictor stage
+            for i in range(nx):
+                s = 0.0
+                for j in range(nx):
+                    s += A[j, i] * lam[j]
+                m[i] = s
+            for i in range(nu):
+                s = 0.0
+                for j in range(nx):
+                    s += B[j, i] * lam[j]
+                G[k + 1, i] += 0.5 * h * s
+            for i in range(nx):
+                v[i] = lam[i] + h * m[i]
+            jac(X[k], U[k], p, A, B)             # corrector stage at x_k
+            for i in range(nu):
+                s = 0.0
+                for j in range(nx):
+                    s += B[j, i] * v[j]
+                G[k, i] += 0.5 * h * s
+            w = 0.5 if k == 0 else 1.0
+            kd = _row(Xd, k)
+            for i in range(nx):
+                s = 0.0
+                lx = 0.0
+                for j in range(nx):
+                    s += A[j, i] * v[j]
+                    lx += 2.0 * Q[i, j] * (X[k, j] - Xd[kd, j])
+                m[i] = lam[i] + 0.5 * h * (m[i] + s) + h * w * lx
+            for i in range(nx):
+                lam[i] = m[i]
+
+    @nb.njit
+    def trial(j, alpha, x0, U, S, prob, h, umin, umax, Xs, XTs, Us, k1, k2):
+        """Project the step ``alpha`` into slot ``j``, integrate it, return its cost."""
+        _project(U, S, alpha, umin, umax, Us[j])
+        return forward(x0, Us[j], prob, h, Xs[j], XTs[j], k1, k2)
+
+    @nb.njit
+    def adaptive_step(alpha, x0, U, S, prob, h, umin, umax, opts, Xs, XTs, Us, k1, k2):
+        """Adaptive line search: J at alpha/spread, alpha, alpha*spread, then the parabola's vertex.
+
+        Returns (step, its cost, slot holding its trajectory). A vertex on a trial step reuses
+        that trial's trajectory; a vertex worse than the best trial (the parabola misled) gives
+        way to that trial.
+        """
+        spread = opts[_SPREAD]
+        a1, a2, a3 = alpha / spread, alpha, alpha * spread
+        J1 = trial(0, a1, x0, U, S, prob, h, umin, umax, Xs, XTs, Us, k1, k2)
+        J2 = trial(1, a2, x0, U, S, prob, h, umin, umax, Xs, XTs, Us, k1, k2)
+        J3 = trial(2, a3, x0, U, S, prob, h, umin, umax, Xs, XTs, Us, k1, k2)
+        alpha, best, J_best = _parabola_step(a1, a2, a3, J1, J2, J3, opts[_STEP_MIN], opts[_STEP_MAX])
+        if alpha == a1 or alpha == a2 or alpha == a3:
+            j = 0 if alpha == a1 else (1 if alpha == a2 else 2)
+            return alpha, (J1, J2, J3)[j], j
+        Jn = trial(3, alpha, x0, U, S, prob, h, umin, umax, Xs, XTs, Us, k1, k2)
+        if Jn > J_best:
+            return (a1, a2, a3)[best], J_best, best
+        return alpha, Jn, 3
+
+    @nb.njit
     def solve(x0, p, Xd, Ud, Q, R, P, umin, umax, opts, max_iter, U, X, work):
-        return _solve_kernel(f, jac, x0, p, Xd, Ud, Q, R, P, umin, umax, opts, max_iter, U, X, work)
+        """Run up to ``max_iter`` projected-gradient iterations on U (and its states X) in place.
+
+        ``opts`` = (h, tolerance, step_min, step_max, spread, adaptive); ``work`` the workspace.
+        Returns (cost, iterations, converged).
+        """
+        n, nx, nu = U.shape[0], X.shape[1], U.shape[1]
+        h, tol, adaptive = opts[_H], opts[_TOL], opts[_ADAPTIVE] != 0.0
+        prob = (p, Xd, Ud, Q, R, P)
+        Xs, XTs, Us, GS, vec, A, B = _views(work, n, nx, nu)
+        XT, G, S, Uprev, Sprev = XTs[4], GS[0], GS[1], GS[2], GS[3]
+        k1, k2, lam, v, m = vec[0], vec[1], vec[2], vec[3], vec[4]
+        J = forward(x0, U, prob, h, X, XT, k1, k2)
+        converged = False
+        stale = True                             # U moved: its gradient must be computed
+        it = 0
+        while it < max_iter:
+            it += 1
+            if stale:
+                gradient(X, XT, U, prob, h, G, lam, v, m, A, B)
+                for k in range(n):
+                    for i in range(nu):
+                        S[k, i] = -G[k, i] / h       # -H_u: the continuous gradient's scale
+            alpha = work[_STEP]
+            if adaptive:
+                alpha, Jn, j = adaptive_step(alpha, x0, U, S, prob, h, umin, umax, opts, Xs, XTs, Us, k1, k2)
+                if Jn > J:
+                    # no descent along the projected arc at these steps: keep U, smaller steps next time
+                    work[_STEP] = max(alpha / (opts[_SPREAD] * opts[_SPREAD]), opts[_STEP_MIN])
+                    stale = False
+                    continue
+            else:
+                alpha = _bb_step(alpha, it == 1, U, S, Uprev, Sprev)
+                alpha = min(max(alpha, opts[_STEP_MIN]), opts[_STEP_MAX])
+                j = 3
+                Jn = trial(j, alpha, x0, U, S, prob, h, umin, umax, Xs, XTs, Us, k1, k2)
+            work[_STEP] = alpha
+            U[:, :] = Us[j]
+            X[:, :] = Xs[j]
+            XT[:, :] = XTs[j]
+            stale = True
+            change = abs(J - Jn)
+            J = Jn
+            if change <= tol * max(1.0, abs(J)):
+                converged = True
+                break
+        return J, it, converged
 
     @nb.njit
     def cost(x0, p, Xd, Ud, Q, R, P, h, U):
-        return _cost_kernel(f, x0, p, Xd, Ud, Q, R, P, h, U)
+        """The discretised cost of ``U`` from ``x0`` (scratch allocated: for tests, not the loop)."""
+        n, nx = U.shape[0], x0.shape[0]
+        X, XT, vec = np.empty((n, nx)), np.empty((n - 1, nx)), np.empty((2, nx))
+        return forward(x0, U, (p, Xd, Ud, Q, R, P), h, X, XT, vec[0], vec[1])
 
     @nb.njit
-    def gradient(x0, p, Xd, Ud, Q, R, P, h, U, G):
-        _gradient_kernel(f, jac, x0, p, Xd, Ud, Q, R, P, h, U, G)
+    def gradient_of(x0, p, Xd, Ud, Q, R, P, h, U, G):
+        """G = dJ/dU of :func:`cost` at ``U`` (scratch allocated: for tests, not the loop)."""
+        n, nx, nu = U.shape[0], x0.shape[0], U.shape[1]
+        X, XT, vec = np.empty((n, nx)), np.empty((n - 1, nx)), np.empty((5, nx))
+        A, B = np.empty((nx, nx)), np.empty((nx, nu))
+        prob = (p, Xd, Ud, Q, R, P)
+        forward(x0, U, prob, h, X, XT, vec[0], vec[1])
+        gradient(X, XT, U, prob, h, G, vec[2], vec[3], vec[4], A, B)
 
-    return CompiledModel(solve, cost, gradient)
+    return CompiledModel(solve, cost, gradient_of)
 
 
 _COMPILED: dict = {}

@@ -151,7 +151,8 @@ class NMPCController:
                                 max_iterations=settings["iterations"], line_search=settings["line_search"])
         Q, R = weights(settings)
         self.solver = GradientProjectionSolver(self.model, options, np.zeros(1), np.ones(1), Q, R, np.zeros_like(Q))
-        self.muscle = MuscleEstimator(dt_s, subject.Ta, subject.fatigue if self.with_fatigue else None)
+        # The fitness is always estimated (and recorded); only the fatigue formulation predicts with it.
+        self.muscle = MuscleEstimator(dt_s, subject.Ta, subject.fatigue)
         self.observer = DisturbanceObserver(self.knee, dt_s, settings["observer_bandwidth_rad_s"])
         self.velocity = VelocityFilter(dt_s, settings["velocity_cutoff_Hz"])
         self.p = parameter_vector(subject)
@@ -186,11 +187,12 @@ class NMPCController:
         else:
             velocity, tau_d = self.velocity.update(theta_rad), 0.0
         theta_ref = reference.theta_rad
-        eq = equilibrium(self.knee, theta_ref, mu, tau_d)
+        mu_model = mu if self.with_fatigue else 1.0      # chapter 4's model: a fresh muscle
+        eq = equilibrium(self.knee, theta_ref, mu_model, tau_d)
         if not eq.feasible and eq.required > 1.0 and theta_ref not in self.infeasible_set_points:
             self.infeasible_set_points.append(theta_ref)
         if not abs(theta_ref - self._lin_theta) <= RELINEARIZE_RAD:
-            self._terminal_weight(theta_ref, mu, tau_d)
+            self._terminal_weight(theta_ref, mu_model, tau_d)
         p = self.p
         p[TAU_D] = tau_d
         p[MU_CONST] = 1.0

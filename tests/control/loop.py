@@ -19,10 +19,13 @@ from fesrun.control.base import Controller, Reference
 from fesrun.models import FatigueParams, current_for_stimulation
 from fesrun.models.knee import rest_angle, shank_angle
 from fesrun.rig.sim import SimPlant
-from fesrun.subjects import Stimulation, Subject, find_virtual_subject, load_subject
+from fesrun.subjects import Subject, find_virtual_subject, load_subject
 
 COUNTS_PER_REV = 4096
 KNEE_SCALED = ("alpha", "beta", "d1", "d2", "d3", "d5", "c0", "c1", "c2", "c3")
+# Table 3.1's activation time constant 2/w of the leg each virtual participant stands for (ERRATA
+# eq. 3.4): an identification that is off by -11 % (P1: 0.16 s vs 0.18 s), +25 % and +20 %.
+TABLE_3_1_TA_S = {"P1": 2.0 / 12.5, "P2": 2.0 / 6.67, "P3": 2.0 / 8.33}
 
 
 @dataclass
@@ -119,6 +122,23 @@ def mismatched_model(plant: Subject, seed: int, knee_spread: float = 0.2, Ta_fac
     model = replace(plant, id=f"{plant.id}-model", knee=knee, Ta=plant.Ta * Ta_factor, fatigue=fatigue,
                     stimulation=stim)
     return identified_frame(model, plant)
+
+
+def identified_model(name: str, variant: str = "A") -> tuple[Subject, Subject]:
+    """Return ``(plant, model)`` for virtual participant ``name``, the model off in one of two ways.
+
+    ``"A"``: Table 3.1's ``Ta`` for the leg (:data:`TABLE_3_1_TA_S`), ``T_f`` +25 %, ``T_r`` -25 %,
+    threshold +2 mA, saturation -3 mA. ``"B"``: ``Ta`` off by 15 % the other way, ``T_f`` -25 %,
+    ``T_r`` +30 %, threshold -2 mA, saturation +3 mA (at most max_mA). Knee parameters within 20 %.
+    """
+    plant = virtual(name)
+    ta_factor = TABLE_3_1_TA_S[name] / plant.Ta
+    if variant == "A":
+        model = mismatched_model(plant, seed=1, Ta_factor=ta_factor)
+    else:
+        model = mismatched_model(plant, seed=2, Ta_factor=1.15 if ta_factor < 1 else 0.85,
+                                 fatigue_factors=(0.75, 1.3), threshold_mA=-2.0, saturation_mA=3.0)
+    return plant, model
 
 
 # -- references ----------------------------------------------------------------------------------
