@@ -105,10 +105,11 @@ def identify(
 
 
 @app.command(help=(
-    "Run a short simulated session end to end on the built-in participant P1.\n\n"
+    "Run a short simulated session end to end on the built-in participant P1: identify, then a trial.\n\n"
     "Identifies subject DEMO from virtual participant P1 with the short protocol protocols/demo.yaml, prints the "
-    "fitted parameters and how close they are to P1's true values, and writes SUBJECTS/DEMO.yaml and "
-    "RESULTS/DEMO/*.h5."))
+    "fitted parameters and how close they are to P1's true values, writes SUBJECTS/DEMO.yaml, then runs the NMPC "
+    "with those fitted parameters on P1 (protocols/regulation-40.yaml: rest, then 40 deg) and prints the trial's "
+    "metrics. Session files go to RESULTS/DEMO/."))
 def demo(
     subjects: SubjectsDir = Path("subjects"),
     results: ResultsDir = Path("results"),
@@ -118,8 +119,11 @@ def demo(
     """Run a short simulated session end to end on the built-in participant P1."""
     from .protocols import builtin_protocol
     from .subjects import find_virtual_subject
-    _identify("DEMO", builtin_protocol("demo"), find_virtual_subject("P1"), seed, realtime, subjects, results, None,
+    plant = find_virtual_subject("P1")
+    _identify("DEMO", builtin_protocol("demo"), plant, seed, realtime, subjects, results, None,
               compare_with_plant=True)
+    _trial("nmpc", "DEMO", builtin_protocol("regulation-40"), plant, seed, realtime, subjects, results, None, None,
+           False)
 
 
 @app.command(help=(
@@ -227,6 +231,11 @@ def trial(
                                                           "solve_ms...) and nothing else.")] = False,
 ) -> None:
     """Run a closed-loop trial."""
+    _trial(controller, subject, protocol, plant, seed, realtime, subjects, results, rig, set_, json_out)
+
+
+def _trial(controller: str, subject: str, protocol: Path | None, plant: Path | None, seed, realtime: bool,
+           subjects: Path, results: Path, rig: Path | None, set_: list[str] | None, json_out: bool) -> None:
     import json
     from .display import trial_table
     from .plans import summarize
