@@ -39,11 +39,15 @@ weights or the weight bounds; the defaults here are assumptions, chosen so that 
 tracks the source's sinusoid on the virtual participants better than the PD of Table 3.1 (see
 ``tests/control/test_fatigue_comp.py``). The initial weights are drawn from a seeded generator, so
 a trial is reproducible; :meth:`FatigueCompController.reset` draws them again from the same seed.
+
+The analysis of section 3.3 treats the recruitment curve as linear (eq. 3.44 with
+:math:`sat[v] = v`); here ``u`` is clipped to [0, 1] and the weights keep adapting while it is, as
+eq. 3.38 has it. :math:`\hat\mu` is floored at 1e-3 in the division of eq. 3.36 (a fitted
+:math:`\hat\mu_{min}` may be ~0). A NaN or absurd angle or reference stimulates nothing for that
+sample and leaves the state alone.
 """
 
 from __future__ import annotations
-
-import math
 
 import numpy as np
 
@@ -52,7 +56,7 @@ from ..subjects import Subject
 from ..yamlio import Key
 from .base import Command, Reference, clip_unit
 from .estimators import MuscleEstimator, VelocityFilter
-from .pid import elapsed_intervals
+from .pid import elapsed_intervals, plausible_angle, plausible_reference
 
 N_INPUTS = 7          # y of eq. 3.33, the bias "1" included
 _MU_FLOOR = 1e-3      # eq. 3.27 keeps mu_hat > 0, but mu_min may be ~0 (Table 3.1 subject 3 RL): no 1/0
@@ -64,14 +68,21 @@ def sigmoid(z: np.ndarray) -> np.ndarray:
 
 
 def project_to_ball(m: np.ndarray, bound: float) -> np.ndarray:
-    """Return ``m`` scaled back onto the Frobenius ball of radius ``bound`` if it left it (eq. 3.38's proj)."""
-    norm = float(np.linalg.norm(m))
+    """Return ``m`` scaled back onto the Frobenius ball of radius ``bound`` if it left it (eq. 3.38's proj).
+
+    The norm is taken of ``m`` scaled by its largest entry, so that entries near the float limit
+    (a wild measurement times the gain) don't overflow it.
+    """
+    peak = float(np.max(np.abs(m)))
+    if peak == 0.0:
+        return m
+    norm = peak * float(np.linalg.norm(m / peak))
     if norm > bound:
         return m * (bound / norm)
     return m
 
 
-class TwoLayerNN:
+class ThreeLayerNN:
     r"""The three-layer NN of eq. 3.14/3.15/3.37 with the projection update of eq. 3.38.
 
     :math:`\hat S = \hat W^T\sigma(\hat U^T y)`, :math:`\hat U \in R^{7\times N_2}`,
@@ -119,9 +130,10 @@ class TwoLayerNN:
         bias row of :math:`\sigma'` is zero). Both updates use the weights before the step.
         """
         s = self._s
-        back = s * (1.0 - s) * self.W[1:] * r                   # sigma'^T W r, shape (N2,)
-        W = self.W + (dt_s * self.gamma_W * r) * np.concatenate(([1.0], s))
-        U = self.U + (dt_s * self.gamma_U) * np.outer(y, back)
+        with np.errstate(over="ignore", invalid="ignore"):     # checked below
+            back = s * (1.0 - s) * self.W[1:] * r                 # sigma'^T W r, shape (N2,)
+            W = self.W + (dt_s * self.gamma_W * r) * np.concatenate(([1.0], s))
+            U = self.U + (dt_s * self.gamma_U) * np.outer(y, back)
         if np.all(np.isfinite(W)) and np.all(np.isfinite(U)):  # a glitch must not poison the weights
             self.W = project_to_ball(W, self.W_bound)
             self.U = project_to_ball(U, self.U_bound)
@@ -138,7 +150,7 @@ class FatigueCompController:
         Fitted activation time constant in s (:math:`2/\hat w`).
     muscle : MuscleEstimator
         Activation and fitness estimates (eq. 3.27, 3.28).
-    nn : TwoLayerNN
+    nn : ThreeLayerNN
     k_s : float
         :math:`k_s` of eq. 3.36, normalised activation per rad/s.
     alpha : float
@@ -155,7 +167,7 @@ class FatigueCompController:
     estimate_names = ("velocity_rad_s", "activation", "fitness", "error_rad", "filtered_error_rad_s",
                       "desired_activation", "nn_output")
 
-    def __init__(self, dt_s: float, Ta: float, muscle: MuscleEstimator, nn: TwoLayerNN, k_s: float, alpha: float,
+    def __init__(self, dt_s: float, Ta: float, muscle: MuscleEstimator, nn: ThreeLayerNN, k_s: float, alpha: float,
                  k: float, velocity_cutoff_Hz: float, xd_rate_cutoff_Hz: float):
         self.dt_s = dt_s
         self.Ta = Ta
@@ -168,7 +180,7 @@ class FatigueCompController:
 
     def reset(self, t_s: float, theta_rad: float) -> None:
         """Start a trial: shank at rest at ``theta_rad``, rested muscle, initial weights."""
-        self.velocity.reset(theta_rad if math.isfinite(theta_rad) else 0.0)
+        self.velocity.reset(theta_rad if plausible_angle(theta_rad) else 0.0)
         self.xd_rate = VelocityFilter(self.dt_s, self.xd_rate_cutoff_Hz)   # first x_d: rate 0
         self.muscle.reset()
         self.nn.init_weights()
@@ -183,8 +195,7 @@ class FatigueCompController:
             self.muscle.advance(applied)          # x_hat, mu_hat now (eq. 3.27, 3.28)
         self._t_last = t_s
         ref = reference
-        if not (math.isfinite(theta_rad) and math.isfinite(ref.theta_rad) and math.isfinite(ref.theta_dot_rad_s)
-                and math.isfinite(ref.theta_ddot_rad_s2)):
+        if not (plausible_angle(theta_rad) and plausible_reference(ref)):
             return Command(0.0)                   # no usable angle: stimulate nothing, keep the state
         q_dot = self.velocity.update(theta_rad)
         x_hat, mu_hat = self.muscle.activation, max(self.muscle.fitness, _MU_FLOOR)
@@ -213,7 +224,8 @@ KEYS: dict[str, list[Key]] = {
         Key("k_s", "number", default=0.1, lo=0.0, lo_open=True,
             help="feedback gain k_s of eq. 3.36, activation per rad/s (Table 3.1, subject 1 right leg)"),
         Key("alpha", "number", default=10.0, lo=0.0, lo_open=True,
-            help="filtered-error gain alpha of eq. 3.13, 1/s (Table 3.1, subject 1 right leg)"),
+            help="filtered-error gain alpha of eq. 3.13, 1/s (Table 3.1, subject 1 right leg; the source tuned "
+                 "it per leg, 4-10; a leg too slow for the reference tracks better with a smaller one)"),
         Key("k", "number", default=None, lo=0.0, lo_open=True,
             help="backstepping gain k of eq. 3.45, 1/s; default 1/Ta (Table 3.1's K is w/2 for every leg)"),
         Key("hidden_neurons", "int", default=10, lo=1, hi=200, help=f"hidden-layer size N2 ({_ASSUMED})"),
@@ -246,8 +258,8 @@ def build_fc(subject: Subject, dt_s: float, settings: dict) -> FatigueCompContro
         raise InputError(f"subject {subject.id}: the fc controller needs the fitted activation (Ta) and fatigue "
                          f"(T_f, T_r, mu_min) parameters; identify them first")
     s = settings
-    nn = TwoLayerNN(s["hidden_neurons"], s["gamma_W"], s["gamma_U"], s["W_bound"], s["U_bound"], s["W_init"],
-                    s["U_init"], s["seed"])
+    nn = ThreeLayerNN(s["hidden_neurons"], s["gamma_W"], s["gamma_U"], s["W_bound"], s["U_bound"], s["W_init"],
+                      s["U_init"], s["seed"])
     k = 1.0 / subject.Ta if s["k"] is None else s["k"]
     return FatigueCompController(dt_s, subject.Ta, MuscleEstimator(dt_s, subject.Ta, subject.fatigue), nn,
                                  s["k_s"], s["alpha"], k, s["velocity_cutoff_Hz"], s["xd_rate_cutoff_Hz"])

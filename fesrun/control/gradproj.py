@@ -241,9 +241,17 @@ def _bb_step(alpha, first, U, S, Uprev, Sprev):
                 den += dS * dS
         if num > 0.0 and den > 0.0:
             alpha = num / den
-    Uprev[:, :] = U
-    Sprev[:, :] = S
+    _copy(U, Uprev)
+    _copy(S, Sprev)
     return alpha
+
+
+@nb.njit(cache=True)
+def _copy(src, dst):
+    """dst[:] = src for 2-D arrays (a loop: numba compiles slice assignment slowly)."""
+    for k in range(src.shape[0]):
+        for i in range(src.shape[1]):
+            dst[k, i] = src[k, i]
 
 
 @nb.njit(types.void(_M), cache=True)
@@ -415,9 +423,9 @@ def _compile(f, jac) -> CompiledModel:
                 j = 3
                 Jn = trial(j, alpha, x0, U, S, prob, h, umin, umax, Xs, XTs, Us, k1, k2)
             work[_STEP] = alpha
-            U[:, :] = Us[j]
-            X[:, :] = Xs[j]
-            XT[:, :] = XTs[j]
+            _copy(Us[j], U)
+            _copy(Xs[j], X)
+            _copy(XTs[j], XT)
             stale = True
             change = abs(J - Jn)
             J = Jn

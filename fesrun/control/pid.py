@@ -6,7 +6,8 @@ in the controller frame (rad), output the normalised stimulation (eq. 4.5) throu
 :func:`~fesrun.control.base.clip_unit`. So ``kp`` is in 1/rad, ``kd`` in s/rad and ``ki`` in
 1/(rad s). Table 3.1's subject 1 gains (``kp = 1.9``, ``kd = 0.5``) are in these units: 10 deg of
 error asks for u = 0.33, and holding 40 deg on the virtual participants takes u = 0.2-0.5, so PD
-leaves a steady error of 6-14 deg, the several degrees section 3.5 reports (5.1-8.9 deg SSRMS).
+leaves a steady error of 6-12 deg there; on the source's sinusoid it tracks within 8-13 deg RMS,
+the "several degrees" of section 3.5 (5.1-8.9 deg SSRMS on the real legs).
 
 The velocity is the :class:`~fesrun.control.estimators.VelocityFilter` of the measured angle.
 Both controllers also integrate the :class:`~fesrun.control.estimators.MuscleEstimator` from the
@@ -25,6 +26,23 @@ from .base import Command, Reference, clip_unit
 from .estimators import MuscleEstimator, VelocityFilter
 
 _MAX_CATCH_UP = 100   # intervals the muscle estimate catches up after a late sample (1 s at 100 Hz)
+_MAX_ANGLE_RAD = 2.0 * math.pi   # no shank is a turn away from rest: a larger reading is a fault
+_MAX_RATE = 1.0e3                # rad/s and rad/s^2: beyond any reference a leg could follow
+
+
+def plausible_angle(theta_rad: float) -> bool:
+    """True for a finite angle within a turn (False for NaN, infinities and encoder glitches).
+
+    An implausible value is kept out of the filters and integrators, where it would linger for
+    many samples; the controller stimulates nothing for that sample instead.
+    """
+    return abs(theta_rad) <= _MAX_ANGLE_RAD          # False for NaN
+
+
+def plausible_reference(ref: Reference) -> bool:
+    """True when the reference's angle is plausible and its rate and acceleration finite and bounded."""
+    return (plausible_angle(ref.theta_rad) and abs(ref.theta_dot_rad_s) <= _MAX_RATE
+            and abs(ref.theta_ddot_rad_s2) <= _MAX_RATE)
 
 
 def elapsed_intervals(t_s: float, t_last_s: float | None, dt_s: float) -> int:
@@ -91,7 +109,7 @@ class PIDController:
 
     def reset(self, t_s: float, theta_rad: float) -> None:
         """Start a trial at ``t_s`` with the shank at ``theta_rad``: at rest, rested muscle, empty integral."""
-        self.velocity.reset(theta_rad if math.isfinite(theta_rad) else 0.0)
+        self.velocity.reset(theta_rad if plausible_angle(theta_rad) else 0.0)
         if self.muscle is not None:
             self.muscle.reset()
         self.integral_rad_s = 0.0
@@ -105,7 +123,7 @@ class PIDController:
             for _ in range(elapsed_intervals(t_s, self._t_last, self.dt_s)):
                 self.muscle.advance(applied)
         self._t_last = t_s
-        if not (math.isfinite(theta_rad) and math.isfinite(reference.theta_rad)):
+        if not (plausible_angle(theta_rad) and plausible_reference(reference)):
             return Command(0.0)                # no usable angle: stimulate nothing, keep the state
         rate = self.velocity.update(theta_rad)
         e = reference.theta_rad - theta_rad
@@ -130,7 +148,7 @@ class PIDController:
         m = self.muscle
         act, fit = (m.activation, m.fitness) if m is not None else (math.nan, math.nan)
         out = (self.velocity.value, act, fit, self.error_rad)
-        return out + (self.integral_rad_s,) if self.name == "pid" else out
+        return (*out, self.integral_rad_s) if self.name == "pid" else out
 
 
 # -- settings and builders -----------------------------------------------------------------------

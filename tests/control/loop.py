@@ -10,8 +10,8 @@ on the plant as it would on a person).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import Callable
 
 import numpy as np
 
@@ -38,6 +38,10 @@ class LoopResult:
     u: np.ndarray
     fitness: np.ndarray
 
+    def __iter__(self):
+        """Unpack as ``t, theta, theta_ref, u, fitness = run_closed_loop(...)``."""
+        return iter((self.t, self.theta, self.theta_ref, self.u, self.fitness))
+
     def rms_error_deg(self, t0_s: float = 0.0, t1_s: float = math.inf) -> float:
         """RMS of ``theta_ref - theta`` in deg over ``t0_s <= t < t1_s``."""
         m = (self.t >= t0_s) & (self.t < t1_s)
@@ -63,7 +67,7 @@ def run_closed_loop(controller: Controller, plant_subject: Subject, model_subjec
     per_rad = COUNTS_PER_REV / (2.0 * math.pi)
     theta_eq = model_subject.knee.theta_eq
     threshold, saturation = model_subject.stimulation.threshold_mA, model_subject.stimulation.saturation_mA
-    n = int(round(duration_s / dt_s))
+    n = round(duration_s / dt_s)
     out = {name: np.empty(n) for name in ("t", "theta", "theta_ref", "u", "fitness")}
     applied_u = 0.0
     for k in range(n):
