@@ -149,7 +149,7 @@ def _provenance(results_path: Path, protocol: Protocol, fits: dict) -> dict:
 
 
 def _identified_subject(ident: Identification, subject_id: str, existing: Subject | None, person_max_mA: float,
-                        protocol: Protocol, results_path: Path) -> Subject:
+                        protocol: Protocol, results_path: Path, plant_control: dict | None = None) -> Subject:
     """Return the identified subject, with the pulse train its parameters belong to.
 
     The parameters hold only for the frequency and pulse width they were measured with (section
@@ -159,8 +159,10 @@ def _identified_subject(ident: Identification, subject_id: str, existing: Subjec
     stimulation = replace(previous, frequency_Hz=protocol.stimulation["frequency_Hz"],
                           pulse_width_us=protocol.stimulation["pulse_width_us"])
     subject = ident.subject(subject_id, stimulation, _provenance(results_path, protocol, ident.fits))
-    # controller gains tuned for this participant stay theirs when the model is identified again
-    return replace(subject, control=existing.control) if existing is not None else subject
+    # Controller gains tuned for this participant stay theirs when the model is identified again; a
+    # virtual participant's plant file stands for the person (its gains, like its max_mA).
+    control = existing.control if existing is not None else (plant_control or {})
+    return replace(subject, control=control)
 
 
 def refit_session(results_path: str | Path, subjects_dir: str | Path = "subjects") -> IdentifyOutcome:
@@ -271,7 +273,8 @@ def run_identify(prepared: PreparedSession, realtime: bool = False, progress: Pr
                 store.write_fit(group, fit.as_record())
             for group, fit in ident.alternatives.items():
                 store.write_fit(f"alternative_{group}", fit.as_record())
-            subject = _identified_subject(ident, p.subject_id, p.existing, p.person_max_mA, protocol, store.path)
+            subject = _identified_subject(ident, p.subject_id, p.existing, p.person_max_mA, protocol, store.path,
+                                          p.plant.control)
             store.set_attrs(identified_subject=subject_text(subject))
     except BaseException as exc:
         rig.stimulator.stop()                           # first, whatever happened

@@ -96,3 +96,13 @@ def test_fatigue_comparison_nmpc_leaves_less_fatigue_than_pid(identified, tmp_pa
     assert pid["ssrms_deg"] < nmpc["ssrms_deg"]            # the price: 3.70 vs 6.17 deg in the source
     for m in (nmpc, pid):                                 # the weight made it a fatiguing task
         assert 5.0 < m["ntti_s"] < 30.0 and m["final_fitness"] < 0.9
+
+
+@pytest.mark.parametrize("name", ["P1", "P2", "P3"])
+def test_fc_tracks_the_30s_sinusoid_better_than_pd(name, identified, tmp_path):
+    """Section 3.5 with each participant's Table 3.1 gains (copied from the plant file by identify)."""
+    assert identified(name).subject.control["fc"]            # the source's tuned gains came along
+    fc = trial(identified, name, "fc", "tracking-30s", tmp_path, seed=6).metrics
+    pd = trial(identified, name, "pd", "tracking-30s", tmp_path, seed=6).metrics
+    assert fc["ssrms_deg"] < pd["ssrms_deg"], (fc["ssrms_deg"], pd["ssrms_deg"])
+    assert fc["rms_current_mA"] > 10.0 and pd["rms_current_mA"] > 10.0

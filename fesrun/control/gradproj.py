@@ -41,11 +41,19 @@ Written as plain loops so they read like the algorithm.
 
 from __future__ import annotations
 
+import hashlib
+import importlib.util
+import inspect
+import os
+import re
 from dataclasses import dataclass, field
+from pathlib import Path
+from types import ModuleType
 from typing import NamedTuple
 
 import numba as nb
 import numpy as np
+from numba import __version__ as numba_version
 from numba import types
 
 ADAPTIVE, EXPLICIT = "adaptive", "explicit"
@@ -141,32 +149,63 @@ class SolveStats:
     converged: bool
 
 
-# -- the kernels (model-independent, cached on disk) ----------------------------------------------
-# ``prob`` = (p, Xd, Ud, Q, R, P): the problem data every stage needs. Xd, Ud have one row (a constant
-# target) or one row per grid point.
+# -- model-independent pieces of the kernels (cached on disk) -------------------------------------------
+# ``prob`` = (p, Xd, Ud, Q, R, P): the problem data. Xd, Ud have one row (a constant target) or one
+# row per grid point. Loops, not slices: numba compiles slice assignment slowly and calls between
+# functions are not inlined, so each piece here is a whole pass over the trajectory.
 
-@nb.njit(cache=True, inline="always")
-def _row(D, k):
-    """Row of the desired trajectory ``D`` at grid point ``k`` (a single row is constant)."""
-    return k if D.shape[0] > 1 else 0
+@nb.njit(cache=True)
+def _cost(X, U, prob, h):
+    """The discretised cost of eq. 4.8: trapezoid rule of the integrand plus the terminal cost."""
+    Xd, Ud, Q, R, P = prob[1], prob[2], prob[3], prob[4], prob[5]
+    n, nx, nu = U.shape[0], X.shape[1], U.shape[1]
+    rx = 1 if Xd.shape[0] > 1 else 0
+    ru = 1 if Ud.shape[0] > 1 else 0
+    total = 0.0
+    for k in range(n):
+        lk = 0.0
+        for i in range(nx):
+            di = X[k, i] - Xd[k * rx, i]
+            for j in range(nx):
+                lk += di * Q[i, j] * (X[k, j] - Xd[k * rx, j])
+        for i in range(nu):
+            di = U[k, i] - Ud[k * ru, i]
+            for j in range(nu):
+                lk += di * R[i, j] * (U[k, j] - Ud[k * ru, j])
+        total += (0.5 if (k == 0 or k == n - 1) else 1.0) * h * lk
+    for i in range(nx):
+        di = X[n - 1, i] - Xd[(n - 1) * rx, i]
+        for j in range(nx):
+            total += di * P[i, j] * (X[n - 1, j] - Xd[(n - 1) * rx, j])
+    return total
 
 
-@nb.njit(cache=True, inline="always")
-def _quad(W, Y, k, Yd, kd):
-    """(Y[k] - Yd[kd])^T W (Y[k] - Yd[kd]): one term of eq. 4.8."""
-    s = 0.0
-    for i in range(Y.shape[1]):
-        di = Y[k, i] - Yd[kd, i]
-        for j in range(Y.shape[1]):
-            s += di * W[i, j] * (Y[k, j] - Yd[kd, j])
-    return s
+@nb.njit(cache=True)
+def _input_gradient(U, prob, h, G):
+    """G = the integrand's own part of dJ/dU, h w_k l_u = 2 h w_k R (u_k - u_des)."""
+    Ud, R = prob[2], prob[4]
+    n, nu = U.shape
+    ru = 1 if Ud.shape[0] > 1 else 0
+    for k in range(n):
+        w = 0.5 if (k == 0 or k == n - 1) else 1.0
+        for i in range(nu):
+            s = 0.0
+            for j in range(nu):
+                s += 2.0 * R[i, j] * (U[k, j] - Ud[k * ru, j])
+            G[k, i] = h * w * s
 
 
-@nb.njit(cache=True, inline="always")
-def _stage(X, U, k, prob):
-    """The integrand l(x_k, u_k) of eq. 4.8."""
-    p, Xd, Ud, Q, R, P = prob
-    return _quad(Q, X, k, Xd, _row(Xd, k)) + _quad(R, U, k, Ud, _row(Ud, k))
+@nb.njit(cache=True)
+def _terminal_costate(X, prob, h, lam):
+    """lam = lambda_N = V_x + h w_N l_x = 2 (P + h/2 Q) (x_N - x_des)."""
+    Xd, Q, P = prob[1], prob[3], prob[5]
+    n, nx = X.shape
+    kd = n - 1 if Xd.shape[0] > 1 else 0
+    for i in range(nx):
+        s = 0.0
+        for j in range(nx):
+            s += 2.0 * (P[i, j] + 0.5 * h * Q[i, j]) * (X[n - 1, j] - Xd[kd, j])
+        lam[i] = s
 
 
 @nb.njit(cache=True)
@@ -262,196 +301,82 @@ def _shift_one(U):
             U[k, i] = U[k + 1, i]
 
 
-# -- the model's kernels ----------------------------------------------------------------------------
+# -- per model: a copy of the kernel template with the model bound ---------------------------------------
 
 class CompiledModel(NamedTuple):
-    """The solver's kernels for one model (each compiled by numba at its first call)."""
+    """The solver's kernels for one model (``_gradproj_kernels``, compiled at their first call)."""
 
     solve: object
     cost: object
     gradient: object
 
 
+_TEMPLATE = Path(__file__).with_name("_gradproj_kernels.py")
+
+
+def _kernel_dir() -> Path:
+    """Where the models' kernel copies (and numba's caches of them) live: $FESRUN_KERNEL_CACHE or the user cache."""
+    if os.environ.get("FESRUN_KERNEL_CACHE"):
+        return Path(os.environ["FESRUN_KERNEL_CACHE"])
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "fesrun" / "gradproj"
+
+
+def _source_files(functions) -> list[str] | None:
+    """Source files of the model's functions and of the jitted functions they call (all inlined into
+    the kernels, so a change to any must compile afresh); None if one has no file."""
+    files, seen, todo = set(), set(), list(functions)
+    while todo:
+        py = getattr(todo.pop(), "py_func", None)
+        if py is None or py in seen:
+            continue
+        seen.add(py)
+        path = inspect.getsourcefile(py)
+        if path is None or not os.path.exists(path):
+            return None
+        files.add(path)
+        todo += [py.__globals__.get(name) for name in py.__code__.co_names]
+    return sorted(files)
+
+
+def _load_kernels(f, jac) -> ModuleType:
+    """Load the kernel template with ``f`` and ``jac`` bound: from a cacheable copy on disk if possible."""
+    label = re.sub(r"\W", "_", f"{f.py_func.__module__}_{f.__name__}_{jac.__name__}")
+    sources = _source_files((f, jac))
+    path, cache = _TEMPLATE, False
+    if sources is not None:
+        digest = hashlib.sha256(numba_version.encode())
+        for p in [str(_TEMPLATE), __file__] + sources:
+            digest.update(Path(p).read_bytes())
+        name = f"{label}_{digest.hexdigest()[:16]}"
+        try:
+            path, cache = _write_copy(_kernel_dir(), name, label), True
+        except OSError:                       # no writable cache: compile in memory, every process
+            pass
+    spec = importlib.util.spec_from_file_location(f"fesrun_gradproj_kernels_{label}_{id(f)}", path)
+    module = importlib.util.module_from_spec(spec)
+    module.f, module.jac, module.CACHE = f, jac, cache
+    spec.loader.exec_module(module)
+    return module
+
+
+def _write_copy(directory: Path, name: str, label: str) -> Path:
+    """Write the template to ``directory/name.py`` unless there; drop the model's older copies."""
+    path = directory / f"{name}.py"
+    if not path.exists():
+        directory.mkdir(parents=True, exist_ok=True)
+        tmp = directory / f".{name}.{os.getpid()}.tmp"
+        tmp.write_bytes(_TEMPLATE.read_bytes())
+        os.replace(tmp, path)                 # atomic: a concurrent process sees all of it or nothing
+        for old in list(directory.glob(f"{label}_*.py")) + list(directory.glob(f"__pycache__/{label}_*")):
+            if not old.name.startswith(name):
+                old.unlink(missing_ok=True)
+    return path
+
+
 def _compile(f, jac) -> CompiledModel:
-    """Return the solver's kernels for the model ``f``, ``jac``.
-
-    Closures, so numba inlines the model into the loops (a first-class function argument would
-    let numba cache these to disk, but costs ~40 ns per call with array arguments: twice the
-    solve time); the model-independent helpers above are cached.
-    """
-
-    @nb.njit
-    def forward(x0, U, prob, h, X, XT, k1, k2):
-        """Heun's method on the grid (XT holds the predictors); return the discretised cost J.
-
-        The trapezoid sum is accumulated as the states appear: no second pass over the trajectory.
-        """
-        p, Xd, Ud, Q, R, P = prob
-        n, nx = U.shape[0], X.shape[1]
-        for i in range(nx):
-            X[0, i] = x0[i]
-        J = 0.5 * h * _stage(X, U, 0, prob)
-        for k in range(n - 1):
-            f(X[k], U[k], p, k1)
-            for i in range(nx):
-                XT[k, i] = X[k, i] + h * k1[i]
-            f(XT[k], U[k + 1], p, k2)
-            for i in range(nx):
-                X[k + 1, i] = X[k, i] + 0.5 * h * (k1[i] + k2[i])
-            J += (0.5 if k + 1 == n - 1 else 1.0) * h * _stage(X, U, k + 1, prob)
-        return J + _quad(P, X, n - 1, Xd, _row(Xd, n - 1))
-
-    @nb.njit
-    def gradient(X, XT, U, prob, h, G, lam, v, m, A, B):
-        """Exact gradient G = dJ/dU of the discretised cost: the adjoint of Heun's step, backward.
-
-        With A1, B1 the Jacobians at (x_k, u_k) and A2, B2 at the predictor (x~_k, u_{k+1}):
-        m = A2^T lam_{k+1}, v = lam_{k+1} + h m; u_{k+1} gets (h/2) B2^T lam_{k+1}, u_k gets
-        (h/2) B1^T v, and lam_k = h w_k l_x + lam_{k+1} + (h/2)(m + A1^T v).
-        """
-        p, Xd, Ud, Q, R, P = prob
-        n, nx, nu = U.shape[0], X.shape[1], U.shape[1]
-        for k in range(n):                       # the integrand's own term, h w_k l_u
-            w = 0.5 if (k == 0 or k == n - 1) else 1.0
-            kd = _row(Ud, k)
-            for i in range(nu):
-                s = 0.0
-                for j in range(nu):
-                    s += 2.0 * R[i, j] * (U[k, j] - Ud[kd, j])
-                G[k, i] = h * w * s
-        kd = _row(Xd, n - 1)
-        for i in range(nx):                      # lambda_N = V_x + h w_N l_x
-            s = 0.0
-            for j in range(nx):
-                s += 2.0 * (P[i, j] + 0.5 * h * Q[i, j]) * (X[n - 1, j] - Xd[kd, j])
-            lam[i] = s
-        for k in range(n - 2, -1, -1):
-            jac(XT[k], U[k + 1], p, A, B)        # predictor stage
-            for i in range(nx):
-                s = 0.0
-                for j in range(nx):
-                    s += A[j, i] * lam[j]
-                m[i] = s
-            for i in range(nu):
-                s = 0.0
-                for j in range(nx):
-                    s += B[j, i] * lam[j]
-                G[k + 1, i] += 0.5 * h * s
-            for i in range(nx):
-                v[i] = lam[i] + h * m[i]
-            jac(X[k], U[k], p, A, B)             # corrector stage at x_k
-            for i in range(nu):
-                s = 0.0
-                for j in range(nx):
-                    s += B[j, i] * v[j]
-                G[k, i] += 0.5 * h * s
-            w = 0.5 if k == 0 else 1.0
-            kd = _row(Xd, k)
-            for i in range(nx):
-                s = 0.0
-                lx = 0.0
-                for j in range(nx):
-                    s += A[j, i] * v[j]
-                    lx += 2.0 * Q[i, j] * (X[k, j] - Xd[kd, j])
-                m[i] = lam[i] + 0.5 * h * (m[i] + s) + h * w * lx
-            for i in range(nx):
-                lam[i] = m[i]
-
-    @nb.njit
-    def trial(j, alpha, x0, U, S, prob, h, umin, umax, Xs, XTs, Us, k1, k2):
-        """Project the step ``alpha`` into slot ``j``, integrate it, return its cost."""
-        _project(U, S, alpha, umin, umax, Us[j])
-        return forward(x0, Us[j], prob, h, Xs[j], XTs[j], k1, k2)
-
-    @nb.njit
-    def adaptive_step(alpha, x0, U, S, prob, h, umin, umax, opts, Xs, XTs, Us, k1, k2):
-        """Adaptive line search: J at alpha/spread, alpha, alpha*spread, then the parabola's vertex.
-
-        Returns (step, its cost, slot holding its trajectory). A vertex on a trial step reuses
-        that trial's trajectory; a vertex worse than the best trial (the parabola misled) gives
-        way to that trial.
-        """
-        spread = opts[_SPREAD]
-        a1, a2, a3 = alpha / spread, alpha, alpha * spread
-        J1 = trial(0, a1, x0, U, S, prob, h, umin, umax, Xs, XTs, Us, k1, k2)
-        J2 = trial(1, a2, x0, U, S, prob, h, umin, umax, Xs, XTs, Us, k1, k2)
-        J3 = trial(2, a3, x0, U, S, prob, h, umin, umax, Xs, XTs, Us, k1, k2)
-        alpha, best, J_best = _parabola_step(a1, a2, a3, J1, J2, J3, opts[_STEP_MIN], opts[_STEP_MAX])
-        if alpha == a1 or alpha == a2 or alpha == a3:
-            j = 0 if alpha == a1 else (1 if alpha == a2 else 2)
-            return alpha, (J1, J2, J3)[j], j
-        Jn = trial(3, alpha, x0, U, S, prob, h, umin, umax, Xs, XTs, Us, k1, k2)
-        if Jn > J_best:
-            return (a1, a2, a3)[best], J_best, best
-        return alpha, Jn, 3
-
-    @nb.njit
-    def solve(x0, p, Xd, Ud, Q, R, P, umin, umax, opts, max_iter, U, X, work):
-        """Run up to ``max_iter`` projected-gradient iterations on U (and its states X) in place.
-
-        ``opts`` = (h, tolerance, step_min, step_max, spread, adaptive); ``work`` the workspace.
-        Returns (cost, iterations, converged).
-        """
-        n, nx, nu = U.shape[0], X.shape[1], U.shape[1]
-        h, tol, adaptive = opts[_H], opts[_TOL], opts[_ADAPTIVE] != 0.0
-        prob = (p, Xd, Ud, Q, R, P)
-        Xs, XTs, Us, GS, vec, A, B = _views(work, n, nx, nu)
-        XT, G, S, Uprev, Sprev = XTs[4], GS[0], GS[1], GS[2], GS[3]
-        k1, k2, lam, v, m = vec[0], vec[1], vec[2], vec[3], vec[4]
-        J = forward(x0, U, prob, h, X, XT, k1, k2)
-        converged = False
-        stale = True                             # U moved: its gradient must be computed
-        it = 0
-        while it < max_iter:
-            it += 1
-            if stale:
-                gradient(X, XT, U, prob, h, G, lam, v, m, A, B)
-                for k in range(n):
-                    for i in range(nu):
-                        S[k, i] = -G[k, i] / h       # -H_u: the continuous gradient's scale
-            alpha = work[_STEP]
-            if adaptive:
-                alpha, Jn, j = adaptive_step(alpha, x0, U, S, prob, h, umin, umax, opts, Xs, XTs, Us, k1, k2)
-                if Jn > J:
-                    # no descent along the projected arc at these steps: keep U, smaller steps next time
-                    work[_STEP] = max(alpha / (opts[_SPREAD] * opts[_SPREAD]), opts[_STEP_MIN])
-                    stale = False
-                    continue
-            else:
-                alpha = _bb_step(alpha, it == 1, U, S, Uprev, Sprev)
-                alpha = min(max(alpha, opts[_STEP_MIN]), opts[_STEP_MAX])
-                j = 3
-                Jn = trial(j, alpha, x0, U, S, prob, h, umin, umax, Xs, XTs, Us, k1, k2)
-            work[_STEP] = alpha
-            _copy(Us[j], U)
-            _copy(Xs[j], X)
-            _copy(XTs[j], XT)
-            stale = True
-            change = abs(J - Jn)
-            J = Jn
-            if change <= tol * max(1.0, abs(J)):
-                converged = True
-                break
-        return J, it, converged
-
-    @nb.njit
-    def cost(x0, p, Xd, Ud, Q, R, P, h, U):
-        """The discretised cost of ``U`` from ``x0`` (scratch allocated: for tests, not the loop)."""
-        n, nx = U.shape[0], x0.shape[0]
-        X, XT, vec = np.empty((n, nx)), np.empty((n - 1, nx)), np.empty((2, nx))
-        return forward(x0, U, (p, Xd, Ud, Q, R, P), h, X, XT, vec[0], vec[1])
-
-    @nb.njit
-    def gradient_of(x0, p, Xd, Ud, Q, R, P, h, U, G):
-        """G = dJ/dU of :func:`cost` at ``U`` (scratch allocated: for tests, not the loop)."""
-        n, nx, nu = U.shape[0], x0.shape[0], U.shape[1]
-        X, XT, vec = np.empty((n, nx)), np.empty((n - 1, nx)), np.empty((5, nx))
-        A, B = np.empty((nx, nx)), np.empty((nx, nu))
-        prob = (p, Xd, Ud, Q, R, P)
-        forward(x0, U, prob, h, X, XT, vec[0], vec[1])
-        gradient(X, XT, U, prob, h, G, vec[2], vec[3], vec[4], A, B)
-
-    return CompiledModel(solve, cost, gradient_of)
+    """Return the solver's kernels for the model ``f``, ``jac``."""
+    module = _load_kernels(f, jac)
+    return CompiledModel(module.solve, module.cost, module.gradient)
 
 
 _COMPILED: dict = {}
@@ -564,12 +489,16 @@ class GradientProjectionSolver:
     # -- for tests and `controller show` --------------------------------------------------------
     def cost(self, x0: np.ndarray, U: np.ndarray, p: np.ndarray, x_des, u_des) -> float:
         """Return the discretised cost of input trajectory ``U`` from ``x0`` (does not touch the warm start)."""
-        return self._fns.cost(*self._problem(x0, p, x_des, u_des), self._trajectory(U))
+        n, nx = self.options.n_grid, self.model.nx
+        scratch = np.zeros((n, nx)), np.zeros((n - 1, nx)), np.zeros((2, nx))
+        return self._fns.cost(*self._problem(x0, p, x_des, u_des), self._trajectory(U), *scratch)
 
     def gradient(self, x0: np.ndarray, U: np.ndarray, p: np.ndarray, x_des, u_des) -> np.ndarray:
         """Return the exact gradient dJ/dU (n_grid x nu) of :meth:`cost` at ``U``."""
-        G = np.zeros((self.options.n_grid, self.model.nu))
-        self._fns.gradient(*self._problem(x0, p, x_des, u_des), self._trajectory(U), G)
+        n, nx, nu = self.options.n_grid, self.model.nx, self.model.nu
+        G = np.zeros((n, nu))
+        scratch = np.zeros((n, nx)), np.zeros((n - 1, nx)), np.zeros((5, nx)), np.zeros((nx, nx)), np.zeros((nx, nu))
+        self._fns.gradient(*self._problem(x0, p, x_des, u_des), self._trajectory(U), G, *scratch)
         return G
 
     def _problem(self, x0, p, x_des, u_des) -> tuple:
@@ -583,13 +512,18 @@ class GradientProjectionSolver:
 
 
 def _vector(a) -> np.ndarray:
-    """``a`` as a C-contiguous float64 vector (no copy when it already is one)."""
-    return np.ascontiguousarray(a, dtype=float).reshape(-1)
+    """``a`` as a C-contiguous float64 vector (the same array when it already is one)."""
+    v = np.ascontiguousarray(a, dtype=np.float64)
+    return v if v.ndim == 1 else v.reshape(-1)
 
 
 def _desired(value, row: np.ndarray, full: np.ndarray) -> np.ndarray:
     """The desired state or input as the kernels take it: one row if constant, else one per grid point."""
-    if np.ndim(value) == 2:
+    if isinstance(value, float):             # the NMPC's u_des: the cheapest path
+        row.fill(value)
+        return row
+    value = np.asarray(value, dtype=np.float64)
+    if value.ndim == 2:
         full[:] = value
         return full
     row[0] = value

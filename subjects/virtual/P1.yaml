@@ -32,3 +32,8 @@ fatigue:
   T_f: 43.3
   T_r: 72.0
   mu_min: 0.188
+# Controller gains the source tuned for this participant (Table 3.1, subject 1 right leg); K = w/2 = 1/Ta there,
+# fesrun's default for the FC's k. An identification of this virtual participant copies them.
+control:
+  pd: {kp: 1.9, kd: 0.5}
+  fc: {k_s: 0.1, alpha: 10}

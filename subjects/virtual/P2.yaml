@@ -30,3 +30,8 @@ fatigue:
   T_f: 19.7
   T_r: 126.0
   mu_min: 0.138
+# Controller gains the source tuned for this participant (Table 3.1, subject 2 right leg); K = w/2 = 1/Ta there,
+# fesrun's default for the FC's k. An identification of this virtual participant copies them.
+control:
+  pd: {kp: 1.8, kd: 0.4}
+  fc: {k_s: 0.07, alpha: 4}

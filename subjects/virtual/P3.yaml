@@ -31,3 +31,8 @@ fatigue:
   T_f: 101.7
   T_r: 119.0
   mu_min: 4.17e-10
+# Controller gains the source tuned for this participant (Table 3.1, subject 3 right leg); K = w/2 = 1/Ta there,
+# fesrun's default for the FC's k. An identification of this virtual participant copies them.
+control:
+  pd: {kp: 1.6, kd: 0.2}
+  fc: {k_s: 0.1, alpha: 6}
