@@ -16,6 +16,7 @@ that was sent). The controller returns a :class:`Command` for the next interval.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import NamedTuple, Protocol, runtime_checkable
 
@@ -113,3 +114,35 @@ def clip_unit(u: float) -> float:
     if not u > 0.0:          # also catches NaN
         return 0.0
     return 1.0 if u > 1.0 else float(u)
+
+
+# Guards every controller applies to its inputs (a glitching encoder must not poison its state).
+_MAX_CATCH_UP = 100   # intervals the muscle estimate catches up after a late sample (1 s at 100 Hz)
+_MAX_ANGLE_RAD = 2.0 * math.pi   # no shank is a turn away from rest: a larger reading is a fault
+_MAX_RATE = 1.0e3                # rad/s and rad/s^2: beyond any reference a leg could follow
+
+
+def plausible_angle(theta_rad: float) -> bool:
+    """True for a finite angle within a turn (False for NaN, infinities and encoder glitches).
+
+    An implausible value is kept out of the filters and integrators, where it would linger for
+    many samples; the controller stimulates nothing for that sample instead.
+    """
+    return abs(theta_rad) <= _MAX_ANGLE_RAD          # False for NaN
+
+
+def plausible_reference(ref: Reference) -> bool:
+    """True when the reference's angle is plausible and its rate and acceleration finite and bounded."""
+    return (plausible_angle(ref.theta_rad) and abs(ref.theta_dot_rad_s) <= _MAX_RATE
+            and abs(ref.theta_ddot_rad_s2) <= _MAX_RATE)
+
+
+def elapsed_intervals(t_s: float, t_last_s: float | None, dt_s: float) -> int:
+    """Return how many whole sample intervals lie between the last sample and ``t_s``.
+
+    0 for the first sample after a reset (no interval has been applied yet), 1 normally, more
+    after a late sample (capped at 100, so a clock jump can't stall the loop).
+    """
+    if t_last_s is None or not math.isfinite(t_s):
+        return 0
+    return max(0, min(_MAX_CATCH_UP, round((t_s - t_last_s) / dt_s)))

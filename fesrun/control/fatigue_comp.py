@@ -54,9 +54,8 @@ import numpy as np
 from ..errors import InputError
 from ..subjects import Subject
 from ..yamlio import Key
-from .base import Command, Reference, clip_unit
+from .base import Command, Reference, clip_unit, elapsed_intervals, plausible_angle, plausible_reference
 from .estimators import MuscleEstimator, VelocityFilter
-from .pid import elapsed_intervals, plausible_angle, plausible_reference
 
 N_INPUTS = 7          # y of eq. 3.33, the bias "1" included
 _MU_FLOOR = 1e-3      # eq. 3.27 keeps mu_hat > 0, but mu_min may be ~0 (Table 3.1 subject 3 RL): no 1/0

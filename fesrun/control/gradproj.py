@@ -46,6 +46,7 @@ import importlib.util
 import inspect
 import os
 import re
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import ModuleType
@@ -352,9 +353,12 @@ def _load_kernels(f, jac) -> ModuleType:
             path, cache = _write_copy(_kernel_dir(), name, label), True
         except OSError:                       # no writable cache: compile in memory, every process
             pass
-    spec = importlib.util.spec_from_file_location(f"fesrun_gradproj_kernels_{label}_{id(f)}", path)
+    # registered under its name: numba finds a cached kernel's globals by importing its module's name
+    module_name = f"_fesrun_gradproj_{path.stem}" if cache else f"_fesrun_gradproj_{label}_{id(f)}_{id(jac)}"
+    spec = importlib.util.spec_from_file_location(module_name, path)
     module = importlib.util.module_from_spec(spec)
     module.f, module.jac, module.CACHE = f, jac, cache
+    sys.modules[module_name] = module
     spec.loader.exec_module(module)
     return module
 

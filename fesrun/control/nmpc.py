@@ -34,7 +34,7 @@ import numpy as np
 from ..models.knee import KneeParams
 from ..subjects import Subject
 from ..yamlio import Key
-from .base import Command, Reference, clip_unit
+from .base import Command, Reference, clip_unit, plausible_angle, plausible_reference
 from .estimators import MuscleEstimator, VelocityFilter
 from .gradproj import ADAPTIVE, EXPLICIT, GradientProjectionSolver, SolverOptions
 from .knee_ocp import (KNEE3, KNEE4, MU_CONST, TAU_D, Equilibrium, closed_loop_poles, equilibrium,
@@ -163,6 +163,7 @@ class NMPCController:
                                "solve_ms", "iterations", "cost")
         self._est = (0.0,) * len(self.estimate_names)
         self.infeasible_set_points: list[float] = []
+        self.terminal_weight_failures = 0
         # Compile the solver now (a few seconds, once per process), not in the first sample of a trial.
         self.solver.solve(self._x0, self.p, self._x_des, 0.0)
         self.solver.reset(0.0)
@@ -176,12 +177,25 @@ class NMPCController:
         self.infeasible_set_points = []
 
     def _terminal_weight(self, theta_ref: float, fitness: float, tau_d: float) -> None:
-        lin = linearize(self.subject, self.settings, theta_ref, fitness, tau_d)
-        self.solver.P = np.ascontiguousarray(lin.P)
+        """Set P of eq. 4.12 at the set point; where the Riccati equation has no solution, no terminal cost."""
+        try:
+            P = linearize(self.subject, self.settings, theta_ref, fitness, tau_d).P
+            self.solver.P = np.ascontiguousarray(P)
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError):
+            # (A, B) not stabilisable there, e.g. a set point the model can't hold: the horizon's
+            # cost alone still gives a sensible, bounded input
+            self.solver.P = np.zeros_like(self.solver.Q)
+            self.terminal_weight_failures += 1
         self._lin_theta = theta_ref
 
     def update(self, t_s: float, theta_rad: float, reference: Reference, applied_u: float) -> Command:
+        if not 0.0 <= applied_u <= 1.0:          # NaN included: what the rig applied can't be outside the box
+            applied_u = 0.0 if not applied_u > 0.0 else 1.0
         a, mu = self.muscle.advance(applied_u)
+        if not (plausible_angle(theta_rad) and plausible_reference(reference)):
+            # an encoder glitch or a broken reference: stimulate nothing this sample, keep the observer's state
+            self._est = (self.observer.velocity, a, mu, self.observer.disturbance_Nm, 0.0, 0.0, 0.0, 0.0)
+            return Command(0.0)
         if self.offset_free:
             velocity, tau_d = self.observer.update(theta_rad, a, mu)
         else:

@@ -24,6 +24,10 @@ import numpy as np
 from ..models.knee import KneeParams
 
 
+MAX_RATE_RAD_S = 50.0          # no shank swings faster: beyond it the estimate has diverged
+MAX_DISTURBANCE_NM = 500.0     # an order beyond any model error or tap
+
+
 def observer_gains(dt_s: float, alpha: float, bandwidth_rad_s: float) -> np.ndarray:
     """Return gains ``[l1, l2, l3]`` that put the observer's poles at ``exp(-bandwidth * dt)`` (triple)."""
     Phi = np.array([[1.0, dt_s, 0.5 * alpha * dt_s ** 2], [0.0, 1.0, alpha * dt_s], [0.0, 0.0, 1.0]])
@@ -82,9 +86,13 @@ class DisturbanceObserver:
         h = self.dt_s
         a0, a1 = self._a, activation          # activation at the start and end of the interval
         th, thd = self.theta, self.velocity
-        acc0 = self._accel(th, thd, a0, self._mu)
-        th_p, thd_p = th + h * thd, thd + h * acc0
-        acc1 = self._accel(th_p, thd_p, a1, fitness)
+        try:
+            acc0 = self._accel(th, thd, a0, self._mu)
+            th_p, thd_p = th + h * thd, thd + h * acc0
+            acc1 = self._accel(th_p, thd_p, a1, fitness)
+        except (OverflowError, ValueError):  # the estimate left the model's range (a glitch): start again
+            self.reset(theta_rad, activation, fitness)
+            return self.velocity, self.disturbance_Nm
         th_pred = th + 0.5 * h * (thd + thd_p)
         thd_pred = thd + 0.5 * h * (acc0 + acc1)
         innovation = theta_rad - th_pred
@@ -93,4 +101,7 @@ class DisturbanceObserver:
         self.velocity = thd_pred + l2 * innovation
         self.disturbance_Nm += l3 * innovation
         self._a, self._mu = activation, fitness
+        if not (abs(self.theta - theta_rad) <= 1.0 and abs(self.velocity) <= MAX_RATE_RAD_S
+                and abs(self.disturbance_Nm) <= MAX_DISTURBANCE_NM):
+            self.reset(theta_rad, activation, fitness)   # diverged (NaN included): no estimate beats a wild one
         return self.velocity, self.disturbance_Nm

@@ -19,7 +19,7 @@ from fesrun.control.base import ESTIMATE_UNITS, Command, Controller, Reference
 from fesrun.control.registry import CONTROLLERS
 from fesrun.models import FatigueParams
 
-NAMES = ["pd", "pid", "fc"]          # add "nmpc" when it exists
+NAMES = ["pd", "pid", "fc", "nmpc"]
 PARTICIPANTS = ["P1", "P2", "P3", "SCI1"]
 DRAWS = 300                          # parameter sets per controller
 STEPS = 40                           # updates per parameter set
