@@ -106,3 +106,23 @@ def test_fc_tracks_the_30s_sinusoid_better_than_pd(name, identified, tmp_path):
     pd = trial(identified, name, "pd", "tracking-30s", tmp_path, seed=6).metrics
     assert fc["ssrms_deg"] < pd["ssrms_deg"], (fc["ssrms_deg"], pd["ssrms_deg"])
     assert fc["rms_current_mA"] > 10.0 and pd["rms_current_mA"] > 10.0
+
+
+def test_nmpc_rejects_the_taps_of_table_4_3(identified, tmp_path):
+    quiet = trial(identified, "P1", "nmpc", "regulation-40", tmp_path, seed=4)
+    tapped = trial(identified, "P1", "nmpc", "disturbance", tmp_path, seed=4)
+    step = open_session(tapped.results_path).steps["01_regulation"].columns
+    t = step["t_s"] - step["t_s"][0]
+    error = step["theta_deg"] - step["theta_ref_deg"]
+    after_tap = (t >= 15.0) & (t < 16.5)
+    # the tap (towards flexion) moved the leg, visibly more than the quiet trial's noise ...
+    assert error[after_tap].min() < -0.5 and error[after_tap].min() < 5 * -quiet.metrics["ssrms_deg"]
+    # ... and the leg was back within half a degree 2 s later; the steady state stays within Table 4.3's range
+    assert np.abs(error[(t >= 17.0) & (t < 25.0)]).max() < 0.5
+    assert tapped.metrics["ssrms_deg"] <= 1.0
+
+
+def test_nmpc_regulates_each_set_point_of_table_4_2(identified, tmp_path):
+    m = trial(identified, "P1", "nmpc", "regulation-multi", tmp_path, seed=4).metrics
+    for i in (1, 2, 3):                       # 40, 20, 60 deg: last 5 s of each
+        assert m[f"rms_ssrms_{i}_deg"] <= 1.0, m
