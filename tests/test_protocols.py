@@ -58,7 +58,7 @@ BAD = [
     # unknown keys
     pytest.param("name: t\nsampel_rate_Hz: 100\nsteps:\n  - rest: {duration_s: 1}\n", 2,
                  r"unknown key sampel_rate_Hz; expected one of: name, description, sample_rate_Hz, stimulation, "
-                 r"steps$", id="unknown-top-level-key"),
+                 r"steps, controller$", id="unknown-top-level-key"),
     pytest.param(body("  - rest: {duration_s: 1}\n",
                       "name: t\nsample_rate_Hz: 100\nstimulation:\n  max_ma: 80\nsteps:\n"), 4,
                  r"unknown key stimulation\.max_ma; expected one of: channel, frequency_Hz, pulse_width_us, max_mA$",
@@ -80,7 +80,7 @@ BAD = [
           - rest: {duration_s: 1}
           - threshold_rmap: {count: 4}
         """), 6, r"steps\[1\]: unknown step kind 'threshold_rmap'; expected one of: threshold_ramp, push_pull, "
-                 r"isometric, pendulum, sinusoid, fatigue, rest$", id="unknown-step-kind"),
+                 r"isometric, pendulum, sinusoid, fatigue, closed_loop, contraction, rest$", id="unknown-step-kind"),
     pytest.param(body("""\
           - rest: {duration_s: 1}
             push_pull: {}
@@ -325,7 +325,8 @@ def test_missing_file(tmp_path):
 
 
 def test_every_step_kind_names_its_keys_and_source():
-    assert list(STEP_KINDS) == ["threshold_ramp", "push_pull", "isometric", "pendulum", "sinusoid", "fatigue", "rest"]
+    assert list(STEP_KINDS) == ["threshold_ramp", "push_pull", "isometric", "pendulum", "sinusoid", "fatigue",
+                                "closed_loop", "contraction", "rest"]
     for kind, spec in STEP_KINDS.items():
         assert spec["summary"] and spec["test"] and spec["keys"], kind
         for key in spec["keys"]:

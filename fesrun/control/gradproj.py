@@ -33,10 +33,15 @@ the next sample, shifted by one sample interval.
 
 The model is any pair of numba-compiled functions ``f(x, u, p, dx)`` and ``jac(x, u, p, A, B)``
 writing into their last arguments (``p`` a float64 parameter vector), so the knee NMPC (3 or 4
-states, one input) and the hybrid DCA (4 states, two inputs) share this code. The kernels that call
-the model are compiled with numba as closures over it, so the model is inlined into the loops (the
-first use of a model in a process compiles them); the model-independent helpers are cached on disk.
-Written as plain loops so they read like the algorithm.
+states, one input) and the hybrid DCA (4 states, two inputs) share this code.
+
+The numba kernels are in :mod:`._gradproj_kernels`, written as plain loops so they read like the
+algorithm. Each model gets its own copy of that module with ``f``, ``jac`` and its dimensions bound
+(:func:`compiled`): numba inlines the model into the loops and unrolls the loops over states, and
+because the copy is a file named by a hash of the sources, numba caches it on disk. The first use
+of a model compiles for a few seconds once per machine; later processes load it in milliseconds.
+(Closures over the model cannot be cached by numba, and passing the model as a first-class function
+costs ~40 ns per call with array arguments: twice the solve time.)
 """
 
 from __future__ import annotations
@@ -52,14 +57,10 @@ from pathlib import Path
 from types import ModuleType
 from typing import NamedTuple
 
-import numba as nb
 import numpy as np
 from numba import __version__ as numba_version
-from numba import types
 
 ADAPTIVE, EXPLICIT = "adaptive", "explicit"
-
-_M = types.float64[:, ::1]
 
 # the packed settings vector handed to the kernel (one array instead of six arguments)
 _H, _TOL, _STEP_MIN, _STEP_MAX, _SPREAD, _ADAPTIVE = range(6)
@@ -150,181 +151,36 @@ class SolveStats:
     converged: bool
 
 
-# -- model-independent pieces of the kernels (cached on disk) -------------------------------------------
-# ``prob`` = (p, Xd, Ud, Q, R, P): the problem data. Xd, Ud have one row (a constant target) or one
-# row per grid point. Loops, not slices: numba compiles slice assignment slowly and calls between
-# functions are not inlined, so each piece here is a whole pass over the trajectory.
-
-@nb.njit(cache=True)
-def _cost(X, U, prob, h):
-    """The discretised cost of eq. 4.8: trapezoid rule of the integrand plus the terminal cost."""
-    Xd, Ud, Q, R, P = prob[1], prob[2], prob[3], prob[4], prob[5]
-    n, nx, nu = U.shape[0], X.shape[1], U.shape[1]
-    rx = 1 if Xd.shape[0] > 1 else 0
-    ru = 1 if Ud.shape[0] > 1 else 0
-    total = 0.0
-    for k in range(n):
-        lk = 0.0
-        for i in range(nx):
-            di = X[k, i] - Xd[k * rx, i]
-            for j in range(nx):
-                lk += di * Q[i, j] * (X[k, j] - Xd[k * rx, j])
-        for i in range(nu):
-            di = U[k, i] - Ud[k * ru, i]
-            for j in range(nu):
-                lk += di * R[i, j] * (U[k, j] - Ud[k * ru, j])
-        total += (0.5 if (k == 0 or k == n - 1) else 1.0) * h * lk
-    for i in range(nx):
-        di = X[n - 1, i] - Xd[(n - 1) * rx, i]
-        for j in range(nx):
-            total += di * P[i, j] * (X[n - 1, j] - Xd[(n - 1) * rx, j])
-    return total
-
-
-@nb.njit(cache=True)
-def _input_gradient(U, prob, h, G):
-    """G = the integrand's own part of dJ/dU, h w_k l_u = 2 h w_k R (u_k - u_des)."""
-    Ud, R = prob[2], prob[4]
-    n, nu = U.shape
-    ru = 1 if Ud.shape[0] > 1 else 0
-    for k in range(n):
-        w = 0.5 if (k == 0 or k == n - 1) else 1.0
-        for i in range(nu):
-            s = 0.0
-            for j in range(nu):
-                s += 2.0 * R[i, j] * (U[k, j] - Ud[k * ru, j])
-            G[k, i] = h * w * s
-
-
-@nb.njit(cache=True)
-def _terminal_costate(X, prob, h, lam):
-    """lam = lambda_N = V_x + h w_N l_x = 2 (P + h/2 Q) (x_N - x_des)."""
-    Xd, Q, P = prob[1], prob[3], prob[5]
-    n, nx = X.shape
-    kd = n - 1 if Xd.shape[0] > 1 else 0
-    for i in range(nx):
-        s = 0.0
-        for j in range(nx):
-            s += 2.0 * (P[i, j] + 0.5 * h * Q[i, j]) * (X[n - 1, j] - Xd[kd, j])
-        lam[i] = s
-
-
-@nb.njit(cache=True)
-def _project(U, S, alpha, umin, umax, Ut):
-    """Ut = psi(U + alpha S), the projection onto the input box (eq. 4.11)."""
-    n, nu = U.shape
-    for k in range(n):
-        for i in range(nu):
-            Ut[k, i] = min(max(U[k, i] + alpha * S[k, i], umin[i]), umax[i])
-
-
-@nb.njit(cache=True)
-def _views(work, n, nx, nu):
-    """Carve the scratch arrays out of the flat workspace (see :func:`_work_size`).
-
-    Slots 0-2 of the trial arrays hold the adaptive line search's three steps, slot 3 the chosen
-    step; XTs[4] holds the predictors of the current trajectory.
-    """
-    o = 1                                    # work[_STEP] is the carried step size
-    Xs = work[o:o + 4 * n * nx].reshape((4, n, nx))
-    o += 4 * n * nx
-    XTs = work[o:o + 5 * (n - 1) * nx].reshape((5, n - 1, nx))
-    o += 5 * (n - 1) * nx
-    Us = work[o:o + 4 * n * nu].reshape((4, n, nu))
-    o += 4 * n * nu
-    GS = work[o:o + 4 * n * nu].reshape((4, n, nu))      # gradient, direction, previous U and S
-    o += 4 * n * nu
-    vec = work[o:o + 5 * nx].reshape((5, nx))
-    o += 5 * nx
-    A = work[o:o + nx * nx].reshape((nx, nx))
-    o += nx * nx
-    B = work[o:o + nx * nu].reshape((nx, nu))
-    return Xs, XTs, Us, GS, vec, A, B
-
-
 def _work_size(n: int, nx: int, nu: int) -> int:
-    """Length of the workspace :func:`_views` carves (keep the two in step)."""
+    """Length of the flat workspace the kernels carve (``_gradproj_kernels.views``: keep the two in step)."""
     return 1 + 4 * n * nx + 5 * (n - 1) * nx + 8 * n * nu + 5 * nx + nx * nx + nx * nu
 
 
-@nb.njit(cache=True)
-def _parabola_step(a1, a2, a3, J1, J2, J3, step_min, step_max):
-    """The adaptive line search's choice from its three trial steps (GRAMPC's parabolic fit).
-
-    Returns (step, slot of the best trial, its cost): the vertex of the parabola through the three
-    points, clipped to their interval and to [step_min, step_max]; the best trial if the parabola
-    is not convex.
-    """
-    if J1 <= J2 and J1 <= J3:
-        best, J_best, a_best = 0, J1, a1
-    elif J2 <= J3:
-        best, J_best, a_best = 1, J2, a2
-    else:
-        best, J_best, a_best = 2, J3, a3
-    den = (a1 - a2) * (a1 - a3) * (a2 - a3)
-    ca = (a3 * (J2 - J1) + a2 * (J1 - J3) + a1 * (J3 - J2)) / den
-    cb = (a3 * a3 * (J1 - J2) + a2 * a2 * (J3 - J1) + a1 * a1 * (J2 - J3)) / den
-    alpha = min(max(-cb / (2.0 * ca), a1), a3) if ca > 0.0 else a_best
-    return min(max(alpha, step_min), step_max), best, J_best
-
-
-@nb.njit(cache=True)
-def _bb_step(alpha, first, U, S, Uprev, Sprev):
-    """Barzilai-Borwein step (BB2) from the last iteration; the carried ``alpha`` on the first."""
-    if not first:
-        num = 0.0
-        den = 0.0
-        for k in range(U.shape[0]):
-            for i in range(U.shape[1]):
-                dS = S[k, i] - Sprev[k, i]
-                num -= (U[k, i] - Uprev[k, i]) * dS
-                den += dS * dS
-        if num > 0.0 and den > 0.0:
-            alpha = num / den
-    _copy(U, Uprev)
-    _copy(S, Sprev)
-    return alpha
-
-
-@nb.njit(cache=True)
-def _copy(src, dst):
-    """dst[:] = src for 2-D arrays (a loop: numba compiles slice assignment slowly)."""
-    for k in range(src.shape[0]):
-        for i in range(src.shape[1]):
-            dst[k, i] = src[k, i]
-
-
-@nb.njit(types.void(_M), cache=True)
-def _shift_one(U):
-    """U[k] = U[k + 1], the last input held (a numba call costs less than the numpy slice copy)."""
-    for k in range(U.shape[0] - 1):
-        for i in range(U.shape[1]):
-            U[k, i] = U[k + 1, i]
-
-
-# -- per model: a copy of the kernel template with the model bound ---------------------------------------
+# -- the kernels: the template module _gradproj_kernels, loaded once per model ---------------------------
 
 class CompiledModel(NamedTuple):
-    """The solver's kernels for one model (``_gradproj_kernels``, compiled at their first call)."""
+    """The solver's numba kernels for one model (``_gradproj_kernels``, each compiled or loaded from
+    numba's disk cache at its first call)."""
 
     solve: object
     cost: object
     gradient: object
+    shift_one: object
 
 
 _TEMPLATE = Path(__file__).with_name("_gradproj_kernels.py")
 
 
 def _kernel_dir() -> Path:
-    """Where the models' kernel copies (and numba's caches of them) live: $FESRUN_KERNEL_CACHE or the user cache."""
+    """Where the models' copies of the template (and numba's caches of them) live."""
     if os.environ.get("FESRUN_KERNEL_CACHE"):
         return Path(os.environ["FESRUN_KERNEL_CACHE"])
     return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "fesrun" / "gradproj"
 
 
 def _source_files(functions) -> list[str] | None:
-    """Source files of the model's functions and of the jitted functions they call (all inlined into
-    the kernels, so a change to any must compile afresh); None if one has no file."""
+    """Source files of the model functions and of the jitted functions they call, all of which are
+    inlined into the kernels (so a change to any must compile afresh); None if one has no file."""
     files, seen, todo = set(), set(), list(functions)
     while todo:
         py = getattr(todo.pop(), "py_func", None)
@@ -339,58 +195,53 @@ def _source_files(functions) -> list[str] | None:
     return sorted(files)
 
 
-def _load_kernels(f, jac) -> ModuleType:
-    """Load the kernel template with ``f`` and ``jac`` bound: from a cacheable copy on disk if possible."""
-    label = re.sub(r"\W", "_", f"{f.py_func.__module__}_{f.__name__}_{jac.__name__}")
-    sources = _source_files((f, jac))
+def _load_kernels(model: OcpModel) -> ModuleType:
+    """Load the template with the model bound: from a copy on disk that numba can cache, if possible."""
+    label = re.sub(r"\W", "_", f"{model.f.py_func.__module__}_{model.f.__name__}_{model.jac.__name__}")
+    label = f"{label}_{model.nx}x{model.nu}"
     path, cache = _TEMPLATE, False
+    sources = _source_files((model.f, model.jac))
     if sources is not None:
         digest = hashlib.sha256(numba_version.encode())
-        for p in [str(_TEMPLATE), __file__] + sources:
-            digest.update(Path(p).read_bytes())
-        name = f"{label}_{digest.hexdigest()[:16]}"
+        for source in [str(_TEMPLATE), __file__] + sources:
+            digest.update(Path(source).read_bytes())
         try:
-            path, cache = _write_copy(_kernel_dir(), name, label), True
-        except OSError:                       # no writable cache: compile in memory, every process
+            path, cache = _write_copy(_kernel_dir(), f"{label}_{digest.hexdigest()[:16]}", label), True
+        except OSError:                       # no writable cache: compile in memory (every process)
             pass
-    # registered under its name: numba finds a cached kernel's globals by importing its module's name
-    module_name = f"_fesrun_gradproj_{path.stem}" if cache else f"_fesrun_gradproj_{label}_{id(f)}_{id(jac)}"
-    spec = importlib.util.spec_from_file_location(module_name, path)
+    # registered under its name: numba finds a cached kernel's globals by importing that name
+    name = f"_fesrun_gradproj_{path.stem}" if cache else f"_fesrun_gradproj_{label}_{id(model.f)}"
+    spec = importlib.util.spec_from_file_location(name, path)
     module = importlib.util.module_from_spec(spec)
-    module.f, module.jac, module.CACHE = f, jac, cache
-    sys.modules[module_name] = module
+    module.f, module.jac, module.NX, module.NU, module.CACHE = model.f, model.jac, model.nx, model.nu, cache
+    sys.modules[name] = module
     spec.loader.exec_module(module)
     return module
 
 
 def _write_copy(directory: Path, name: str, label: str) -> Path:
-    """Write the template to ``directory/name.py`` unless there; drop the model's older copies."""
+    """Write the template to ``directory/name.py`` unless it is there; drop the model's older copies."""
     path = directory / f"{name}.py"
     if not path.exists():
         directory.mkdir(parents=True, exist_ok=True)
         tmp = directory / f".{name}.{os.getpid()}.tmp"
         tmp.write_bytes(_TEMPLATE.read_bytes())
         os.replace(tmp, path)                 # atomic: a concurrent process sees all of it or nothing
-        for old in list(directory.glob(f"{label}_*.py")) + list(directory.glob(f"__pycache__/{label}_*")):
+        for old in [*directory.glob(f"{label}_*.py"), *directory.glob(f"__pycache__/{label}_*")]:
             if not old.name.startswith(name):
                 old.unlink(missing_ok=True)
     return path
-
-
-def _compile(f, jac) -> CompiledModel:
-    """Return the solver's kernels for the model ``f``, ``jac``."""
-    module = _load_kernels(f, jac)
-    return CompiledModel(module.solve, module.cost, module.gradient)
 
 
 _COMPILED: dict = {}
 
 
 def compiled(model: OcpModel) -> CompiledModel:
-    """Return (and cache per process) the solver's entry points for ``model``."""
-    key = (model.f, model.jac)
+    """Return (and keep for the process) the solver's kernels for ``model``."""
+    key = (model.f, model.jac, model.nx, model.nu)
     if key not in _COMPILED:
-        _COMPILED[key] = _compile(model.f, model.jac)
+        m = _load_kernels(model)
+        _COMPILED[key] = CompiledModel(m.solve, m.cost, m.gradient, m.shift_one)
     return _COMPILED[key]
 
 
@@ -484,7 +335,7 @@ class GradientProjectionSolver:
     def shift(self, dt_s: float) -> None:
         """Move the warm start forward by ``dt_s`` (the last input is held at the end)."""
         if abs(dt_s - self.options.h_s) < 1e-12:      # the usual case: one grid step
-            _shift_one(self.U)
+            self._fns.shift_one(self.U)
             return
         t = self._grid_t
         for i in range(self.model.nu):
