@@ -164,3 +164,27 @@ def test_controller_settings_lists_every_controller():
     assert result.exit_code == 0
     for name in ("pd", "pid", "fc", "nmpc", "formulation", "offset_free", "kp"):
         assert name in result.output
+
+
+def test_ctrl_c_mid_trial_stops_stimulation_and_keeps_the_samples(folders, monkeypatch):
+    from fesrun.control import pid
+    from fesrun.store import open_session
+    calls = {"n": 0}
+    original = pid.PIDController.update
+
+    def interrupted(self, *args):
+        calls["n"] += 1
+        if calls["n"] == 800:
+            raise KeyboardInterrupt
+        return original(self, *args)
+
+    monkeypatch.setattr(pid.PIDController, "update", interrupted)
+    result = run(folders, "trial", "pd", "P1", "--seed", "1")
+    assert result.exit_code == 1, result.output
+    assert "stopped by Ctrl-C; stimulation is off" in flat(result.output)
+    files = list(folders[1].rglob("*_trial-pd.h5"))
+    assert len(files) == 1
+    session = open_session(files[0])
+    assert session.attrs["status"] == "aborted"
+    step = session.steps["01_regulation"]
+    assert step.columns["t_s"].size == 799 and step.columns["applied_mA"].max() > 0
