@@ -188,3 +188,13 @@ def test_ctrl_c_mid_trial_stops_stimulation_and_keeps_the_samples(folders, monke
     assert session.attrs["status"] == "aborted"
     step = session.steps["01_regulation"]
     assert step.columns["t_s"].size == 799 and step.columns["applied_mA"].max() > 0
+
+
+def test_a_realtime_nmpc_trial_keeps_its_deadlines(folders, tmp_path):
+    """Nothing slow (compilation, the first Riccati solution) may fall into the paced loop."""
+    short = write(tmp_path, "short.yaml", REGULATION.replace("duration_s: 30", "duration_s: 1.5")
+                  .replace("[[0, 0], [5, 40]]", "[[0, 0], [0.5, 40]]").replace("transient_s: [5, 10]", "")
+                  .replace("ssrms_s: [10, 30]", ""))
+    result = run(folders, "trial", "nmpc", "P1", "--protocol", short, "--realtime", "--json")
+    assert result.exit_code == 0, result.output
+    assert json.loads(result.stdout)["solve_ms"]["max"] < 10.0

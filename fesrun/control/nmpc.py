@@ -164,9 +164,12 @@ class NMPCController:
         self._est = (0.0,) * len(self.estimate_names)
         self.infeasible_set_points: list[float] = []
         self.terminal_weight_failures = 0
-        # Compile the solver now (a few seconds, once per process), not in the first sample of a trial.
+        # Compile the solver and the Jacobians now (a few seconds, once per process), not in the
+        # first samples of a trial, where a realtime loop would miss its deadlines.
         self.solver.solve(self._x0, self.p, self._x_des, 0.0)
+        self._terminal_weight(0.0, 1.0, 0.0)
         self.solver.reset(0.0)
+        self.terminal_weight_failures = 0
 
     def reset(self, t_s: float, theta_rad: float) -> None:
         self.muscle.reset()
