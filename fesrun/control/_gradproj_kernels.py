@@ -16,12 +16,12 @@ import numba as nb
 
 from fesrun.control.gradproj import _ADAPTIVE, _H, _SPREAD, _STEP, _STEP_MAX, _STEP_MIN, _TOL
 
-# Bound by the loader before this module runs (annotations only: nothing is assigned here).
-f: object        # f(x, u, p, dx) writes dx/dt into dx
-jac: object      # jac(x, u, p, A, B) writes df/dx into A (NX x NX) and df/du into B (NX x NU)
-NX: int          # number of states
-NU: int          # number of inputs
-CACHE: bool      # True for a copy on disk (numba caches next to it)
+# The model this copy is for: f(x, u, p, dx) writes dx/dt into dx; jac(x, u, p, A, B) writes df/dx
+# into A (NX x NX) and df/du into B (NX x NU); CACHE is True for a copy on disk. Handed over by
+# gradproj._load_kernels in the module's spec.
+if __spec__ is None or __spec__.loader_state is None:
+    raise ImportError("a template: fesrun.control.gradproj.compiled() loads it per model; it is not imported")
+f, jac, NX, NU, CACHE = __spec__.loader_state
 
 
 @nb.njit(cache=CACHE)

@@ -23,10 +23,12 @@ Each iteration of the algorithm of section 4.2.2 then
 1. integrates the costates backward -- the exact adjoint of the Heun step, so the gradient is the
    exact gradient of the discretised cost (the tests hold it to finite differences),
 2. takes the search direction :math:`s = -\partial J/\partial u` (per unit time, i.e. :math:`-H_u`),
-3. chooses a step size by an *adaptive* three-point parabolic line search or an *explicit*
-   Barzilai-Borwein step (no extra integrations),
+3. chooses a step size by an *adaptive* line search (the vertex of the parabola through the cost
+   at three trial steps, or the best trial step if the vertex is worse or the parabola concave) or
+   an *explicit* Barzilai-Borwein step (no extra integrations),
 4. projects onto the input box (eq. 4.11) and integrates forward again (the adaptive search keeps
-   the trajectories of its trial steps, so a step it already integrated is not integrated again).
+   the trajectories of its trial steps, so a step it already integrated is not integrated again);
+   with the adaptive search a step that raises the cost is refused (U kept, smaller steps next time).
 
 A fixed iteration budget per sample keeps it real time; the solution is kept as the warm start of
 the next sample, shifted by one sample interval.
@@ -52,11 +54,14 @@ import inspect
 import os
 import re
 import sys
+import time
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import ModuleType
 from typing import NamedTuple
 
+import numba as nb
 import numpy as np
 from numba import __version__ as numba_version
 
@@ -159,8 +164,8 @@ def _work_size(n: int, nx: int, nu: int) -> int:
 # -- the kernels: the template module _gradproj_kernels, loaded once per model ---------------------------
 
 class CompiledModel(NamedTuple):
-    """The solver's numba kernels for one model (``_gradproj_kernels``, each compiled or loaded from
-    numba's disk cache at its first call)."""
+    """The solver's numba kernels for one model (``_gradproj_kernels``): ``solve`` and ``shift_one``
+    compiled or loaded from numba's disk cache by :func:`compiled`, ``cost`` and ``gradient`` at first use."""
 
     solve: object
     cost: object
@@ -169,6 +174,10 @@ class CompiledModel(NamedTuple):
 
 
 _TEMPLATE = Path(__file__).with_name("_gradproj_kernels.py")
+_VECTOR, _MATRIX = nb.float64[::1], nb.float64[:, ::1]
+# solve(x0, p, Xd, Ud, Q, R, P, umin, umax, opts, max_iter, U, X, work), as GradientProjectionSolver.solve calls it
+_SOLVE_ARGS = (_VECTOR, _VECTOR, _MATRIX, _MATRIX, _MATRIX, _MATRIX, _MATRIX, _VECTOR, _VECTOR, _VECTOR, nb.int64,
+               _MATRIX, _MATRIX, _VECTOR)
 
 
 def _kernel_dir() -> Path:
@@ -178,9 +187,13 @@ def _kernel_dir() -> Path:
     return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "fesrun" / "gradproj"
 
 
-def _source_files(functions) -> list[str] | None:
+def _source_files(functions: Iterable[object]) -> list[str] | None:
     """Source files of the model functions and of the jitted functions they call, all of which are
-    inlined into the kernels (so a change to any must compile afresh); None if one has no file."""
+    inlined into the kernels (so a change to any must compile afresh); None if one has no file.
+
+    (Numba also freezes the global constants a function reads: those defined in another module
+    than the function's are not followed.)
+    """
     files, seen, todo = set(), set(), list(functions)
     while todo:
         py = getattr(todo.pop(), "py_func", None)
@@ -212,15 +225,16 @@ def _load_kernels(model: OcpModel) -> ModuleType:
     # registered under its name: numba finds a cached kernel's globals by importing that name
     name = f"_fesrun_gradproj_{path.stem}" if cache else f"_fesrun_gradproj_{label}_{id(model.f)}"
     spec = importlib.util.spec_from_file_location(name, path)
+    spec.loader_state = (model.f, model.jac, model.nx, model.nu, cache)      # the template reads it
     module = importlib.util.module_from_spec(spec)
-    module.f, module.jac, module.NX, module.NU, module.CACHE = model.f, model.jac, model.nx, model.nu, cache
     sys.modules[name] = module
     spec.loader.exec_module(module)
     return module
 
 
 def _write_copy(directory: Path, name: str, label: str) -> Path:
-    """Write the template to ``directory/name.py`` unless it is there; drop the model's older copies."""
+    """Write the template to ``directory/name.py`` unless it is there; drop the model's copies of other
+    versions not written for a day (another checkout may still be using a recent one)."""
     path = directory / f"{name}.py"
     if not path.exists():
         directory.mkdir(parents=True, exist_ok=True)
@@ -228,12 +242,12 @@ def _write_copy(directory: Path, name: str, label: str) -> Path:
         tmp.write_bytes(_TEMPLATE.read_bytes())
         os.replace(tmp, path)                 # atomic: a concurrent process sees all of it or nothing
         for old in [*directory.glob(f"{label}_*.py"), *directory.glob(f"__pycache__/{label}_*")]:
-            if not old.name.startswith(name):
+            if not old.name.startswith(name) and time.time() - old.stat().st_mtime > 86400:
                 old.unlink(missing_ok=True)
     return path
 
 
-_COMPILED: dict = {}
+_COMPILED: dict[tuple, CompiledModel] = {}
 
 
 def compiled(model: OcpModel) -> CompiledModel:
@@ -241,6 +255,9 @@ def compiled(model: OcpModel) -> CompiledModel:
     key = (model.f, model.jac, model.nx, model.nu)
     if key not in _COMPILED:
         m = _load_kernels(model)
+        # compile (or load from disk) the per-sample kernels now, not in a trial's first sample
+        m.solve.compile(_SOLVE_ARGS)
+        m.shift_one.compile((_MATRIX,))
         _COMPILED[key] = CompiledModel(m.solve, m.cost, m.gradient, m.shift_one)
     return _COMPILED[key]
 
@@ -277,7 +294,7 @@ class GradientProjectionSolver:
     U: np.ndarray = field(init=False)
     X: np.ndarray = field(init=False)
 
-    def __setattr__(self, name, value):
+    def __setattr__(self, name: str, value) -> None:
         # the kernels take C-contiguous float64 arrays of fixed shapes: check on every assignment
         if name in ("Q", "P"):
             value = _weight(value, self.model.nx, name)
@@ -285,6 +302,8 @@ class GradientProjectionSolver:
             value = _weight(value, self.model.nu, name)
         elif name in ("u_min", "u_max"):
             value = np.array(value, dtype=float).reshape(self.model.nu)
+            if np.isnan(value).any():
+                raise ValueError(f"{name} must not be NaN")
         object.__setattr__(self, name, value)
 
     def __post_init__(self):
@@ -386,6 +405,7 @@ def _desired(value, row: np.ndarray, full: np.ndarray) -> np.ndarray:
 
 
 def _weight(W, n: int, name: str) -> np.ndarray:
+    """``W`` as a checked weight of eq. 4.8: n x n, finite, symmetric positive semi-definite (a C-contiguous copy)."""
     W = np.array(np.atleast_2d(np.asarray(W, dtype=float)))
     if W.shape != (n, n):
         raise ValueError(f"{name} must be {n} x {n}, got {W.shape}")

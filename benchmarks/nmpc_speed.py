@@ -1,0 +1,246 @@
+"""How long the NMPC's solve takes per sample, in closed loop on a simulated participant.
+
+Chapter 4's problem (section 4.3): KNEE3 (eq. 4.6), 0.5 s horizon on 51 grid points, 100 Hz,
+Q and R of eq. 4.18, the Riccati terminal weight (eq. 4.12), u in [0, 1], 2 adaptive gradient
+iterations per sample. The plant is virtual participant P1; the controller's model is the plant
+file itself in the frame where theta = 0 is the relaxed rest (exact model). Rest until 5 s, then
+a 40 deg set point; 30 s. Printed per solver: per-sample solve time (``solver.solve`` +
+``solver.shift``, as the controller times it) median / p99 / max in ms, the mean iterations, and
+the steady-state RMS error (10-30 s, Table 4.1's window) in deg.
+
+Then the same for the default formulation (fatigue state + offset-free) with a mismatched model
+(c0..c2 x 0.85, Ta x 1.2, saturation current +4 mA).
+
+Where CasADi is installed (``pip install casadi``, the ``benchmark`` extra), the same discretised
+problem (the same Heun grid, trapezoid cost, terminal P and bounds) is also solved to optimality by
+CasADi + IPOPT each sample, warm-started from its shifted last solution, in its own closed loop
+through the same controller code (only the solver swapped). Figures, no asserts on time: the
+machine's load moves them (the load average is printed).
+
+    .venv/bin/python benchmarks/nmpc_speed.py
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from fesrun.control.base import Reference
+from fesrun.control.gradproj import SolveStats
+from fesrun.control.knee_ocp import (ALPHA, BETA, C0, C1, C2, C3, D1, D2, D3, D4, D5, D6, KNEE3, MU_CONST, N_PARAMS,
+                                     PHI0, TA, TAU_D, THETA_EQ)
+from fesrun.control.nmpc import KEYS, NMPCController
+from fesrun.models import current_for_stimulation, normalized_stimulation
+from fesrun.rig.sim import SimPlant
+from fesrun.subjects import Subject, load_subject
+
+ROOT = Path(__file__).resolve().parents[1]
+DT_S = 0.01
+DURATION_S = 30.0
+STEP_AT_S = 5.0
+SET_POINT_DEG = 40.0
+COUNTS_PER_REV = 4096
+
+
+@dataclass
+class LoopFigures:
+    """What one closed-loop run gives: per-sample solve times, iterations and the tracking error."""
+
+    solve_ms: np.ndarray
+    iterations: np.ndarray
+    ssrms_deg: float
+    build_s: float
+
+    def row(self, label: str) -> str:
+        ms = self.solve_ms
+        return (f"{label:<28}{np.median(ms):>10.4f}{np.percentile(ms, 99):>10.4f}{ms.max():>10.3f}"
+                f"{self.iterations.mean():>8.2f}{self.ssrms_deg:>10.3f}")
+
+
+HEADER = f"{'solver':<28}{'median':>10}{'p99':>10}{'max':>10}{'iter':>8}{'SSRMS':>10}\n{'':<28}{'ms':>10}{'ms':>10}{'ms':>10}{'':>8}{'deg':>10}"
+
+
+def settings(**changes) -> dict:
+    """The NMPC's settings: every key's default, then ``changes``."""
+    out = {k.name: k.default for k in KEYS["nmpc"]}
+    out.update(changes)
+    return out
+
+
+def model_of(plant: Subject, c_scale: float = 1.0, ta_scale: float = 1.0, saturation_mA: float = 0.0) -> Subject:
+    """The controller's subject file: the plant's, in the frame where theta = 0 is the relaxed rest,
+    optionally mismatched (torque-length c0..c2, activation time constant, saturation current)."""
+    k = plant.knee
+    knee = replace(k, theta_eq=math.pi / 2 - SimPlant(plant).rest_angle(), c0=k.c0 * c_scale, c1=k.c1 * c_scale,
+                   c2=k.c2 * c_scale)
+    stim = replace(plant.stimulation, saturation_mA=plant.stimulation.saturation_mA + saturation_mA)
+    return replace(plant, knee=knee, Ta=plant.Ta * ta_scale, stimulation=stim)
+
+
+def closed_loop(plant: Subject, model: Subject, nmpc_settings: dict, solver_factory=None) -> LoopFigures:
+    """Run the NMPC (optionally with its solver replaced) on the simulated plant for 30 s."""
+    t0 = time.perf_counter()
+    controller = NMPCController(model, DT_S, nmpc_settings)
+    if solver_factory is not None:
+        controller.solver = solver_factory(controller.solver)
+    build_s = time.perf_counter() - t0
+    sim = SimPlant(plant)
+    theta_eq, stim = model.knee.theta_eq, model.stimulation
+    controller.reset(0.0, math.pi / 2 - sim.knee_rad() - theta_eq)
+    n = round(DURATION_S / DT_S)
+    solve_ms, iterations, error = np.zeros(n), np.zeros(n), np.zeros(n)
+    applied = 0.0
+    for k in range(n):
+        t = k * DT_S
+        counts = round(sim.knee_rad() * COUNTS_PER_REV / (2 * math.pi))        # what the encoder gives
+        theta = math.pi / 2 - counts * 2 * math.pi / COUNTS_PER_REV - theta_eq
+        reference = math.radians(SET_POINT_DEG) if t >= STEP_AT_S else 0.0
+        command = controller.update(t, theta, Reference(reference), applied)
+        current = current_for_stimulation(command.stimulation, stim.threshold_mA, stim.saturation_mA)
+        sim.set_current(current)
+        applied = normalized_stimulation(current, stim.threshold_mA, stim.saturation_mA)
+        sim.advance_to(t + DT_S)
+        est = controller.estimates()
+        solve_ms[k], iterations[k], error[k] = est[5], est[6], theta - reference
+    t = np.arange(n) * DT_S
+    steady = (t >= 10.0) & (t < 30.0)
+    return LoopFigures(solve_ms, iterations, math.degrees(float(np.sqrt(np.mean(error[steady] ** 2)))), build_s)
+
+
+# -- CasADi + IPOPT on the same discretised problem ------------------------------------------------------
+
+def casadi_knee3(ca, x, u, p):
+    """Eq. 4.6 with eq. 4.3's torque-velocity, written again in CasADi (checked against KNEE3.f)."""
+    phi = math.pi / 2 - x[0] - p[THETA_EQ]
+    phi_dot = -x[1]
+    tau_p = p[D1] * (phi - p[PHI0]) + p[D2] * phi_dot + p[D3] * ca.exp(p[D4] * phi) - p[D5] * ca.exp(p[D6] * phi)
+    psi_l = (p[C2] * phi + p[C1]) * phi + p[C0]
+    psi_v = 1.0 + p[C3] * phi_dot
+    acc = -p[BETA] * ca.sin(x[0] + p[THETA_EQ]) + p[ALPHA] * (tau_p + psi_l * psi_v * x[2] * p[MU_CONST] + p[TAU_D])
+    return ca.vertcat(x[1], acc, (u - x[2]) / p[TA])
+
+
+class CasadiSolver:
+    """IPOPT on the discretised problem of :mod:`fesrun.control.gradproj` (single shooting over the
+    same Heun grid, trapezoid rule and terminal cost), with the interface the NMPC uses."""
+
+    def __init__(self, ours, ca):
+        self.ca, self.options, self.model = ca, ours.options, ours.model
+        self.Q, self.R, self.P = ours.Q, ours.R, ours.P
+        n, h, nx = ours.options.n_grid, ours.options.h_s, KNEE3.nx
+        U = ca.SX.sym("U", n)
+        x0, xd, ud = ca.SX.sym("x0", nx), ca.SX.sym("xd", nx), ca.SX.sym("ud")
+        Pm, p = ca.SX.sym("P", nx, nx), ca.SX.sym("p", N_PARAMS)
+        Q, R = ca.DM(self.Q), float(self.R[0, 0])
+
+        def stage(x, u):
+            return ca.mtimes([(x - xd).T, Q, x - xd]) + R * (u - ud) ** 2
+
+        x, J = x0, 0.5 * h * stage(x0, U[0])
+        for k in range(n - 1):
+            k1 = casadi_knee3(ca, x, U[k], p)
+            k2 = casadi_knee3(ca, x + h * k1, U[k + 1], p)
+            x = x + 0.5 * h * (k1 + k2)
+            J += (0.5 if k + 1 == n - 1 else 1.0) * h * stage(x, U[k + 1])
+        J += ca.mtimes([(x - xd).T, Pm, x - xd])
+        nlp = {"x": U, "p": ca.vertcat(x0, xd, ud, ca.vec(Pm), p), "f": J}
+        self._nlp = ca.nlpsol("knee", "ipopt", nlp, {"expand": True, "print_time": False, "ipopt.print_level": 0,
+                                                      "ipopt.sb": "yes", "ipopt.warm_start_init_point": "yes"})
+        self._cost = ca.Function("J", [U, nlp["p"]], [J])
+        self.U = np.zeros((n, 1))
+        self._lam = np.zeros(n)
+        self._check_model(p)
+
+    def _check_model(self, p_sym) -> None:
+        """The CasADi dynamics must be KNEE3's: compare at random points."""
+        ca, rng = self.ca, np.random.default_rng(0)
+        x_s, u_s = ca.SX.sym("x", 3), ca.SX.sym("u")
+        f = ca.Function("f", [x_s, u_s, p_sym], [casadi_knee3(ca, x_s, u_s, p_sym)])
+        from fesrun.control.knee_ocp import parameter_vector
+        p = parameter_vector(load_subject(ROOT / "subjects" / "virtual" / "P1.yaml"))
+        for _ in range(20):
+            x, u = np.array([rng.uniform(-0.3, 1.0), rng.uniform(-2, 2), rng.uniform(0, 1)]), rng.uniform(0, 1)
+            ours = np.zeros(3)
+            KNEE3.f(x, np.array([u]), p, ours)
+            theirs = np.array(f(x, u, p)).ravel()
+            if not np.allclose(ours, theirs, rtol=1e-12, atol=1e-12):
+                raise RuntimeError(f"CasADi knee model differs from KNEE3 at {x}, {u}: {theirs} vs {ours}")
+
+    def parameters(self, x0, p, x_des, u_des) -> np.ndarray:
+        return np.concatenate([x0, x_des, [u_des], self.P.ravel(order="F"), p])
+
+    def reset(self, u=None) -> None:
+        self.U[:] = 0.0 if u is None else u
+        self._lam[:] = 0.0
+
+    def solve(self, x0, p, x_des, u_des, max_iterations=None) -> SolveStats:
+        r = self._nlp(x0=self.U[:, 0], p=self.parameters(x0, p, x_des, u_des), lbx=0.0, ubx=1.0, lam_x0=self._lam)
+        self.U[:, 0] = np.asarray(r["x"]).ravel()
+        self._lam = np.asarray(r["lam_x"]).ravel()
+        st = self._nlp.stats()
+        return SolveStats(float(r["f"]), int(st["iter_count"]), bool(st["success"]))
+
+    def shift(self, dt_s: float) -> None:
+        self.U[:-1] = self.U[1:]
+        self._lam[:-1] = self._lam[1:]
+
+
+def check_same_problem(ca_solver: CasadiSolver, ours) -> float:
+    """Relative difference between CasADi's cost and ours at a random input: the same discretisation?"""
+    from fesrun.control.knee_ocp import parameter_vector
+    ours.P = ca_solver.P                          # the terminal weight the controller set last
+    p = parameter_vector(load_subject(ROOT / "subjects" / "virtual" / "P1.yaml"))
+    x0, xd = np.array([0.1, 0.3, 0.2]), np.array([0.7, 0.0, 0.35])
+    U = np.random.default_rng(1).uniform(0, 1, size=ours.options.n_grid)
+    theirs = float(ca_solver._cost(U, ca_solver.parameters(x0, p, xd, 0.35)))
+    mine = ours.cost(x0, U, p, xd, 0.35)
+    return abs(theirs - mine) / abs(mine)
+
+
+def main() -> None:
+    plant = load_subject(ROOT / "subjects" / "virtual" / "P1.yaml")
+    print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores; python {sys.version.split()[0]}")
+    print(f"\nchapter 4: KNEE3, exact model, 0.5 s horizon, 51 points, {1 / DT_S:.0f} Hz, {DURATION_S:.0f} s,"
+          f" {SET_POINT_DEG:.0f} deg from {STEP_AT_S:.0f} s")
+    print(HEADER)
+    ch4 = settings(formulation="chapter4", offset_free=False)
+    exact = model_of(plant)
+    ours = closed_loop(plant, exact, ch4)
+    print(ours.row("gradient projection"))
+    print(f"{'(goal)':<28}{'< 0.05':>10}{'< 0.2':>10}")
+    try:
+        import casadi as ca
+    except ImportError:
+        ca = None
+    if ca is None:
+        print("CasADi + IPOPT: skipped (casadi is not installed: pip install casadi)")
+    else:
+        built = {}
+
+        def factory(solver):
+            built["s"] = CasadiSolver(solver, ca)
+            built["ours"] = solver
+            return built["s"]
+
+        theirs = closed_loop(plant, exact, ch4, factory)
+        print(theirs.row(f"CasADi {ca.__version__} + IPOPT"))
+        print(f"{'CasADi / ours':<28}{np.median(theirs.solve_ms) / np.median(ours.solve_ms):>9.0f}x"
+              f"{np.percentile(theirs.solve_ms, 99) / np.percentile(ours.solve_ms, 99):>9.0f}x"
+              f"{theirs.solve_ms.max() / ours.solve_ms.max():>9.0f}x")
+        print(f"(same discretised problem: the two costs differ by {check_same_problem(built['s'], built['ours']):.1e}"
+              " relative at a random input)")
+    print(f"controller built in {ours.build_s:.2f} s (numba start-up and its disk cache; after a change to the"
+          " solver or the model, the first process compiles for a few seconds)")
+    print("\ndefault formulation (fatigue state + offset-free), mismatched model (c x0.85, Ta x1.2, saturation +4 mA)")
+    print(HEADER)
+    print(closed_loop(plant, model_of(plant, 0.85, 1.2, 4.0), settings()).row("gradient projection"))
+
+
+if __name__ == "__main__":
+    main()
