@@ -28,7 +28,7 @@ from .runner import ControlLink, ProgressFn, Runner, sigterm_as_interrupt
 from .session import check_subject_id, stop_reason
 from .store import SessionStore
 from .subjects import Subject, find_virtual_subject, load_subject, subject_text
-from .yamlio import check_mapping, check_value, load_document
+from .yamlio import Document, check_mapping, check_value, load_document
 
 DEFAULT_PROTOCOL = "regulation-40"
 
@@ -102,7 +102,6 @@ def controller_settings(name: str, subject: Subject, subject_path: Path, protoco
     for key, value in (overrides or {}).items():
         if key not in known:
             raise InputError(f"--set {key}: {name} has no setting {key!r}; its settings are: {', '.join(known)}")
-        from .yamlio import Document
         doc = Document(path="--set", data={key: value}, lines={}, error_type=ProtocolFileError)
         try:
             settings[key] = check_value(doc, (key,), value, known[key])

@@ -82,7 +82,6 @@ def test_default_windows_of_the_regulation_and_tracking_protocols():
 def test_sinusoid_reference_and_its_derivatives():
     plan = plan_of("  - closed_loop: {duration_s: 4, sinusoid: {low_deg: 0, high_deg: 45, period_s: 2}}\n")
     ref = plan.reference
-    t = np.arange(plan.n) / 100.0
     theta = ref.theta_rad
     assert theta.min() == pytest.approx(0.0, abs=1e-12)
     assert theta.max() == pytest.approx(math.radians(45.0), rel=1e-6)
