@@ -93,7 +93,7 @@ ESTIMATE_UNITS = {
     "activation": "",
     "fitness": "",
     "error_rad": "rad",
-    "integral_rad_s": "rad s",
+    "error_integral_rad_times_s": "rad s",
     "filtered_error_rad_s": "rad/s",
     "desired_activation": "",
     "nn_output": "",

@@ -74,7 +74,7 @@ class PIDController:
         self.velocity = VelocityFilter(dt_s, velocity_cutoff_Hz)
         self.muscle = muscle
         self.estimate_names = ("velocity_rad_s", "activation", "fitness", "error_rad") + (
-            ("integral_rad_s",) if name == "pid" else ())
+            ("error_integral_rad_times_s",) if name == "pid" else ())
         self.reset(0.0, 0.0)
 
     def reset(self, t_s: float, theta_rad: float) -> None:
@@ -82,7 +82,7 @@ class PIDController:
         self.velocity.reset(theta_rad if plausible_angle(theta_rad) else 0.0)
         if self.muscle is not None:
             self.muscle.reset()
-        self.integral_rad_s = 0.0
+        self.error_integral_rad_times_s = 0.0
         self.error_rad = 0.0
         self._t_last: float | None = None
 
@@ -101,24 +101,24 @@ class PIDController:
         pd = self.kp * e + self.kd * (reference.theta_dot_rad_s - rate)
         if self.ki > 0.0:
             self._integrate(e, pd)
-        return Command(clip_unit(pd + self.ki * self.integral_rad_s))
+        return Command(clip_unit(pd + self.ki * self.error_integral_rad_times_s))
 
     def _integrate(self, e: float, pd: float) -> None:
         """Conditional integration: skip while the output is saturated in the direction ``e`` pushes."""
-        u_unclipped = pd + self.ki * self.integral_rad_s
+        u_unclipped = pd + self.ki * self.error_integral_rad_times_s
         if (u_unclipped >= 1.0 and e > 0.0) or (u_unclipped <= 0.0 and e < 0.0):
             return
         limit = self.integral_limit_rad_s
-        value = self.integral_rad_s + e * self.dt_s
+        value = self.error_integral_rad_times_s + e * self.dt_s
         if math.isfinite(value):               # a huge glitch must not poison the state
-            self.integral_rad_s = min(limit, max(-limit, value))
+            self.error_integral_rad_times_s = min(limit, max(-limit, value))
 
     def estimates(self) -> tuple:
         """Velocity (rad/s), activation, fitness, error (rad)[, integral (rad s)]."""
         m = self.muscle
         act, fit = (m.activation, m.fitness) if m is not None else (math.nan, math.nan)
         out = (self.velocity.value, act, fit, self.error_rad)
-        return (*out, self.integral_rad_s) if self.name == "pid" else out
+        return (*out, self.error_integral_rad_times_s) if self.name == "pid" else out
 
 
 # -- settings and builders -----------------------------------------------------------------------

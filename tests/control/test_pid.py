@@ -48,7 +48,7 @@ class WindingUp(PIDController):
 
     def _integrate(self, e, pd):
         lim = self.integral_limit_rad_s
-        self.integral_rad_s = min(lim, max(-lim, self.integral_rad_s + e * self.dt_s))
+        self.error_integral_rad_times_s = min(lim, max(-lim, self.error_integral_rad_times_s + e * self.dt_s))
 
 
 class Recording:
@@ -82,7 +82,7 @@ def test_keys_and_registry():
 def test_estimate_names():
     model = virtual("P1")
     assert pd(model).estimate_names == ("velocity_rad_s", "activation", "fitness", "error_rad")
-    assert pid(model).estimate_names == ("velocity_rad_s", "activation", "fitness", "error_rad", "integral_rad_s")
+    assert pid(model).estimate_names == ("velocity_rad_s", "activation", "fitness", "error_rad", "error_integral_rad_times_s")
     for c in (pd(model), pid(model)):
         assert set(c.estimate_names) <= set(ESTIMATE_UNITS)
         c.reset(0.0, 0.0)
@@ -158,7 +158,7 @@ def test_integral_does_not_wind_up_while_saturated(name):
         c.__class__ = cls
         rec = Recording(c)
         res = run_closed_loop(rec, plant, model, ref, 20.0)
-        integral = np.array(rec.rows)[:, c.estimate_names.index("integral_rad_s")]
+        integral = np.array(rec.rows)[:, c.estimate_names.index("error_integral_rad_times_s")]
         after = res.t >= 10.0
         err = np.degrees(np.abs(res.theta_ref - res.theta))[after]
         outside = np.flatnonzero(err > 2.0)
@@ -177,7 +177,7 @@ def test_integral_does_not_wind_up_below_zero():
     c = pid(model, integral_limit=100.0)
     rec = Recording(c)
     res = run_closed_loop(rec, plant, model, steps([(0.0, math.radians(-20.0)), (10.0, HOLD)]), 16.0)
-    integral = np.array(rec.rows)[:, c.estimate_names.index("integral_rad_s")]
+    integral = np.array(rec.rows)[:, c.estimate_names.index("error_integral_rad_times_s")]
     assert np.all(res.u[res.t < 10.0] == 0.0)
     assert abs(integral[999]) < 1e-12
     assert res.rms_error_deg(14, 16) < 1.0                   # reached 40 deg within 4 s of the step
@@ -188,8 +188,8 @@ def test_integral_limit_bounds_the_integral():
     c.reset(0.0, 0.0)
     for k in range(500):     # a small error that never saturates the output: integrates until the limit
         c.update(k * DT, 0.0, Reference(0.02), 0.0)
-        assert abs(c.integral_rad_s) <= 0.05
-    assert c.integral_rad_s == pytest.approx(0.05)
+        assert abs(c.error_integral_rad_times_s) <= 0.05
+    assert c.error_integral_rad_times_s == pytest.approx(0.05)
     assert pid(virtual("P1")).integral_limit_rad_s == pytest.approx(1.0 / PID_DEFAULTS["ki"])
 
 
