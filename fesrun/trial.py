@@ -176,7 +176,7 @@ def model_for_step(subject: Subject, added_mass_kg: float, model_knows_mass: boo
     return replace(subject, knee=with_added_mass(subject.knee, added_mass_kg, lever_m))
 
 
-def _closed_loop_metrics(record: StepRecord, windows: dict, controller_name: str, estimate_names: tuple) -> dict:
+def _closed_loop_metrics(record: StepRecord, windows: dict, estimate_names: tuple) -> dict:
     cols = record.view()
     t = cols["t_s"] - cols["t_s"][0]
     out = tracking_metrics(t, cols["theta_deg"], cols["theta_ref_deg"], cols["applied_mA"], windows)
@@ -279,8 +279,7 @@ def run_trial(prepared: PreparedTrial, realtime: bool = False, progress: Progres
                 record = runner.run_step(step, plan, link)
                 if plan.closed_loop:
                     _hang_weight(rig, 0.0)
-                    metrics = _closed_loop_metrics(record, plan.reference.windows_s, p.controller,
-                                                   link.controller.estimate_names)
+                    metrics = _closed_loop_metrics(record, plan.reference.windows_s, link.controller.estimate_names)
                     infeasible = getattr(link.controller, "infeasible_set_points", [])
                     for theta in infeasible:
                         warnings.append(f"{step.name}: the model can't hold {math.degrees(theta):.1f} deg "

@@ -44,7 +44,9 @@ class VelocityFilter:
         self.value = velocity_rad_s
 
     def update(self, theta_rad: float) -> float:
-        """Take the next sample and return the filtered rate in rad/s."""
+        """Take the next sample and return the filtered rate in rad/s (a non-finite sample is skipped)."""
+        if not math.isfinite(theta_rad):
+            return self.value
         if self._last is None:
             self._last = theta_rad
         raw = (theta_rad - self._last) / self.dt_s
