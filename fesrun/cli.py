@@ -226,16 +226,19 @@ def trial(
     results: ResultsDir = Path("results"),
     rig: RigFile = None,
     set_: SetOption = None,
+    leg: Annotated[str, typer.Option(help="Which leg (e.g. RL, LL): `fesrun report stats` pairs trials by subject "
+                                          "and leg.")] = "",
     json_out: Annotated[bool, typer.Option("--json", help="Print one JSON object with the metrics on stdout "
                                                           "(rms_deg, ssrms_deg, rms_current_mA, results_file, "
                                                           "solve_ms...) and nothing else.")] = False,
 ) -> None:
     """Run a closed-loop trial."""
-    _trial(controller, subject, protocol, plant, seed, realtime, subjects, results, rig, set_, json_out)
+    _trial(controller, subject, protocol, plant, seed, realtime, subjects, results, rig, set_, json_out, leg)
 
 
 def _trial(controller: str, subject: str, protocol: Path | None, plant: Path | None, seed, realtime: bool,
-           subjects: Path, results: Path, rig: Path | None, set_: list[str] | None, json_out: bool) -> None:
+           subjects: Path, results: Path, rig: Path | None, set_: list[str] | None, json_out: bool,
+           leg: str = "") -> None:
     import json
     from .display import trial_table
     from .plans import summarize
@@ -244,7 +247,7 @@ def _trial(controller: str, subject: str, protocol: Path | None, plant: Path | N
     out = err_console if json_out else console
     try:
         prepared = prepare_trial(controller, subject, protocol or builtin_protocol(DEFAULT_PROTOCOL), plant, seed,
-                                 subjects, results, rig, _parse_sets(set_))
+                                 subjects, results, rig, _parse_sets(set_), leg)
         summary = summarize(prepared.protocol)
         out.print(escape(f"trial {controller} on {subject} ({prepared.subject_path}) with protocol "
                          f"{prepared.protocol.path} ({format_duration(summary.duration_s)}) on the simulated rig, "
@@ -329,6 +332,109 @@ def controller_settings_cmd(
     console.print(step_kinds_table(kinds, controller, title="Controllers and their settings", what="controller",
                                    caption="Set them in a trial protocol (controller: {nmpc: {...}}), in a subject "
                                            "file (control: {pd: {...}}) or with --set KEY=VALUE."))
+
+
+report_app = typer.Typer(help="Statistics over trials, figures of sessions, exports to CSV and MATLAB.",
+                         no_args_is_help=True)
+app.add_typer(report_app, name="report")
+
+
+@report_app.command("stats", help=(
+    "Compare two conditions (controllers) on one metric, paired by subject and leg.\n\n"
+    "Collects the metric of every complete trial under RESULTS (or of the rows of --table FILE, a long-format CSV "
+    "with columns subject, leg (optional), condition and one column per metric), averages repeated trials of a "
+    "subject, leg and condition (the source averaged five per leg), tests each condition with Shapiro-Wilk, and "
+    "compares the pairs with the two-sided Wilcoxon signed-rank test (exact for n <= 25; zero differences dropped) "
+    "-- or a paired t-test when both conditions pass Shapiro-Wilk. Prints the table (one row per subject and leg, "
+    "mean and SD), W, p, n, the critical value and the decision, as the footnotes of Tables 3.2-3.5 do.\n\n"
+    "Exit codes: 0 done, 2 bad input (missing columns, unknown condition or metric, too few pairs)."))
+def report_stats(
+    compare: Annotated[str, typer.Option("--compare", help="The two conditions, A,B (differences are A - B), "
+                                                           "e.g. fc,pd.")],
+    metric: Annotated[str, typer.Option("--metric", help="Metric to compare, e.g. ssrms_deg, rms_deg, "
+                                                         "rms_current_mA, final_fitness, ntti_s.")],
+    table: Annotated[Optional[Path], typer.Option("--table", help="Long-format CSV table to analyse instead of "
+                                                                   "the results files.")] = None,
+    results: ResultsDir = Path("results"),
+    protocol: Annotated[Optional[str], typer.Option(help="Only trials of this protocol (its name, e.g. "
+                                                         "tracking-30s).")] = None,
+    alpha: Annotated[float, typer.Option(min=0.0001, max=0.5, help="Significance level.")] = 0.05,
+    test: Annotated[str, typer.Option(help="auto (t-test only if both conditions pass Shapiro-Wilk), wilcoxon "
+                                           "or t.")] = "auto",
+    csv_out: Annotated[Optional[Path], typer.Option("--csv", help="Also write the table as CSV to this file.")] = None,
+    json_out: Annotated[bool, typer.Option("--json", help="Print one JSON object (test, W, p, n, critical_value, "
+                                                          "significant, shapiro, units, mean, sd) on stdout.")] = False,
+) -> None:
+    """Compare two conditions on one metric, paired by subject and leg."""
+    import json
+    from .report import as_json, collect_sessions, markdown, pair, read_table, write_csv
+    from .report import compare as run_compare
+    try:
+        if test not in ("auto", "wilcoxon", "t"):
+            raise InputError(f"--test {test!r}: use auto, wilcoxon or t")
+        if table is not None:
+            rows, notes = read_table(table), []
+        else:
+            rows, notes = collect_sessions(results)
+        conditions = tuple(c.strip() for c in compare.split(","))
+        paired = pair(rows, conditions, metric, protocol)
+        paired.notes[:0] = notes
+        result = run_compare(paired, alpha, test)
+        if csv_out is not None:
+            write_csv(paired, csv_out)
+    except FesrunError as exc:
+        _fail(exc)
+    if json_out:
+        typer.echo(json.dumps(as_json(paired, result), default=float))
+        return
+    console.print(escape(markdown(paired, result)), highlight=False)
+
+
+@report_app.command("figures", help=(
+    "Draw every fit and trial of a subject (PNG and PDF) into RESULTS/SUBJECT/figures/.\n\n"
+    "Identification sessions: threshold ramp, push/pull, torque-length, activation, pendulum, sinusoid, fatigue and "
+    "recovery (Figs. 2.3-2.8, 3.3-3.4). Trials: desired vs measured angle with the current, fatigue estimate, "
+    "contractions before and after (Figs. 3.5-3.7, 4.2-4.5)."))
+def report_figures(
+    subject: Annotated[str, typer.Argument(help="Subject id (its sessions are RESULTS/SUBJECT/*.h5).")],
+    results: ResultsDir = Path("results"),
+    out: Annotated[Optional[Path], typer.Option(help="Folder for the figures. Default: RESULTS/SUBJECT/figures.")] = None,
+) -> None:
+    """Draw every fit and trial of a subject."""
+    from .figures import subject_figures
+    from .session import check_subject_id
+    try:
+        check_subject_id(subject)
+        if not (results / subject).is_dir():
+            raise InputError(f"no sessions of {subject!r} in {results / subject}")
+        paths = subject_figures(results, subject, out)
+    except FesrunError as exc:
+        _fail(exc)
+    console.print(f"{len(paths)} figure files written to {escape(str(paths[0].parent)) if paths else '-'}")
+
+
+@report_app.command("export", help=(
+    "Export a subject's sessions (or one) to MATLAB .mat or CSV.\n\n"
+    "mat: one file per session, a struct per step with every column and its units, and the attributes as JSON "
+    "text. csv: one file per step (header 'name [unit]') and <session>_attrs.json. Files go to "
+    "RESULTS/SUBJECT/export/."))
+def report_export(
+    subject: Annotated[str, typer.Argument(help="Subject id.")],
+    fmt: Annotated[str, typer.Option("--format", help="mat or csv.")] = "mat",
+    session: Annotated[Optional[str], typer.Option(help="Only this session (file path or name). Default: all.")] = None,
+    results: ResultsDir = Path("results"),
+    out: Annotated[Optional[Path], typer.Option(help="Folder for the files. Default: RESULTS/SUBJECT/export.")] = None,
+) -> None:
+    """Export sessions to MATLAB or CSV."""
+    from .report import export
+    from .session import check_subject_id
+    try:
+        check_subject_id(subject)
+        paths = export(results, subject, fmt, session, out)
+    except FesrunError as exc:
+        _fail(exc)
+    for path in paths:
+        console.print(escape(str(path)))
 
 
 def _version(value: bool) -> None:

@@ -49,6 +49,7 @@ class PreparedTrial:
     limits: StimulationLimits
     seed: int
     results_dir: Path
+    leg: str = ""                  # which leg (RL, LL...), for reports that pair by subject and leg
 
 
 @dataclass
@@ -114,7 +115,7 @@ def controller_settings(name: str, subject: Subject, subject_path: Path, protoco
 def prepare_trial(controller: str, subject_id: str, protocol_path: str | Path | None = None,
                   plant_path: str | Path | None = None, seed: int | None = None, subjects_dir: str | Path = "subjects",
                   results_dir: str | Path = "results", rig_path: str | Path | None = None,
-                  overrides: dict | None = None) -> PreparedTrial:
+                  overrides: dict | None = None, leg: str = "") -> PreparedTrial:
     """Validate everything a trial needs; raise :class:`InputError` (exit 2) on any problem."""
     if controller not in CONTROLLERS:
         raise InputError(f"unknown controller {controller!r}; the controllers are: {', '.join(CONTROLLERS)}")
@@ -165,8 +166,10 @@ def prepare_trial(controller: str, subject_id: str, protocol_path: str | Path | 
     limits = StimulationLimits(max_mA=max_mA, slew_mA_per_s=rig_config.slew_mA_per_s)
     if seed is None:
         seed = secrets.randbelow(2**31)
+    if leg and not leg.replace("_", "").replace("-", "").isalnum():
+        raise InputError(f"--leg {leg!r} may hold only letters, digits, '_' and '-' (e.g. RL, LL)")
     return PreparedTrial(controller, settings, source, subject, subject_path, protocol, plant, plant_path, rig_config,
-                         limits, int(seed), results_dir)
+                         limits, int(seed), results_dir, leg)
 
 
 def model_for_step(subject: Subject, added_mass_kg: float, model_knows_mass: bool, lever_m: float) -> Subject:
@@ -238,7 +241,7 @@ def run_trial(prepared: PreparedTrial, realtime: bool = False, progress: Progres
     protocol = p.protocol
     spec = CONTROLLERS[p.controller]
     attrs = {
-        "controller": p.controller, "controller_settings": p.settings, "controller_settings_source": p.settings_source,
+        "controller": p.controller, "leg": p.leg, "controller_settings": p.settings, "controller_settings_source": p.settings_source,
         "subject_path": str(p.subject_path), "subject": subject_text(p.subject),
         "protocol_path": protocol.path, "protocol_name": protocol.name, "protocol_text": protocol.text,
         "protocol_sha256": protocol.sha256, "rig": {"kind": "sim", **p.rig_config.as_dict()},
