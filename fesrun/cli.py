@@ -108,8 +108,9 @@ def identify(
     "Run a short simulated session end to end on the built-in participant P1: identify, then a trial.\n\n"
     "Identifies subject DEMO from virtual participant P1 with the short protocol protocols/demo.yaml, prints the "
     "fitted parameters and how close they are to P1's true values, writes SUBJECTS/DEMO.yaml, then runs the NMPC "
-    "with those fitted parameters on P1 (protocols/regulation-40.yaml: rest, then 40 deg) and prints the trial's "
-    "metrics. Session files go to RESULTS/DEMO/."))
+    "with those fitted parameters on P1 (protocols/regulation-40.yaml: rest, then 40 deg), prints the trial's "
+    "metrics, and draws the figures of both sessions. Session files go to RESULTS/DEMO/, figures to "
+    "RESULTS/DEMO/figures/."))
 def demo(
     subjects: SubjectsDir = Path("subjects"),
     results: ResultsDir = Path("results"),
@@ -124,6 +125,10 @@ def demo(
               compare_with_plant=True)
     _trial("nmpc", "DEMO", builtin_protocol("regulation-40"), plant, seed, realtime, subjects, results, None, None,
            False)
+    from .figures import subject_figures
+    paths = subject_figures(results, "DEMO")
+    console.print(f"report: {len(paths) // 2} figures of both sessions (PNG and PDF) in "
+                  f"[bold]{escape(str(paths[0].parent))}[/]" if paths else "report: no figures")
 
 
 @app.command(help=(

@@ -166,6 +166,7 @@ class Runner:
         cols = record.columns
         est_cols = [cols[f"est_{name}"] for name in ctrl.estimate_names]
         ref_col, theta_col, u_col = cols["theta_ref_deg"], cols["theta_deg"], cols["u_command"]
+        push_col = cols["disturbance_Nm"]
         append, n, duration = record.append, plan.n, plan.n * dt
         to_theta, to_mA, to_u = link.theta_rad, link.current_mA, link.stimulation
         deg = 180.0 / math.pi
@@ -190,6 +191,7 @@ class Runner:
             ref_col[i] = thetas[k] * deg
             theta_col[i] = theta * deg
             u_col[i] = command.stimulation
+            push_col[i] = push
             for col, value in zip(est_cols, ctrl.estimates()):
                 col[i] = value
             append(t, current, applied, CLAMP_CODES[stim.last_clamp], reading.encoder_counts, reading.force_N,
@@ -208,6 +210,9 @@ class Runner:
                 self.progress(step, (k + 1) * dt, duration)
                 next_report = time.monotonic() + 0.1
         self._set_disturbance(0.0)
+
+
+THRESHOLD_DEAD_BAND_MA = 0.5
 
 
 @dataclass
@@ -242,7 +247,10 @@ class ControlLink:
         """
         if u != u:
             return math.nan
-        return float(current_for_stimulation(u, self.threshold_mA, self.saturation_mA))
+        current = float(current_for_stimulation(u, self.threshold_mA, self.saturation_mA))
+        # A current within half a mA of threshold gives no force (it rounds to the threshold at the
+        # stimulator's whole-mA steps) but is felt: send nothing instead (e.g. an NMPC at rest).
+        return 0.0 if current - self.threshold_mA < THRESHOLD_DEAD_BAND_MA else current
 
     def stimulation(self, current_mA: float) -> float:
         """Return the normalised stimulation of an applied current (eq. 2.7 as ERRATA corrects it)."""
@@ -254,6 +262,7 @@ class ControlLink:
             "theta_ref_deg": (np.float64, "deg", "reference: shank angle above the subject's rest (controller frame)"),
             "theta_deg": (np.float64, "deg", "measured shank angle in the controller's frame"),
             "u_command": (np.float64, "", "normalised stimulation the controller asked for (eq. 4.5)"),
+            "disturbance_Nm": (np.float64, "N m", "torque the rig applied to the shank (simulated taps), extension +"),
         }
         for name in self.controller.estimate_names:
             cols[f"est_{name}"] = (np.float64, ESTIMATE_UNITS.get(name, ""), f"controller estimate: {name}")

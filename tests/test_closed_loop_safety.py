@@ -112,3 +112,12 @@ def test_a_controller_error_stops_stimulation_first(tmp_path):
     assert isinstance(error, RuntimeError)
     assert rig.plant.current_mA == 0.0 and rig.stimulator.stopped
     assert step.columns["applied_mA"][:150].max() > 0
+
+
+def test_commands_that_round_to_the_threshold_send_nothing(tmp_path):
+    """u so small that the current would round to the threshold (no force, only felt) sends 0 mA."""
+    tiny = 0.4 / (SATURATION_MA - THRESHOLD_MA)           # 0.4 mA above threshold
+    rig, controller, step, error = run(tmp_path, [tiny] * 100 + [0.5] * 200)
+    assert error is None
+    assert np.all(step.columns["command_mA"][:100] == 0.0)
+    assert step.columns["command_mA"][150] == pytest.approx(THRESHOLD_MA + 0.5 * (SATURATION_MA - THRESHOLD_MA))
