@@ -240,10 +240,18 @@ def markdown(table: PairedTable, result) -> str:
             cells[0] = f"**{cells[0]}**"
         lines.append("| " + " | ".join(cells) + " |")
     d = result.as_dict()
+    w = d["wilcoxon"]
     lines += ["", f"Test: {d['test']} ({d['reason']})"]
-    critical = "none (n too small for significance)" if d["critical_value"] is None else f"{d['critical_value']:g}"
-    lines.append(f"W = {d['W']:g}, p = {d['p']:.4g}, n = {d['n']}, critical value at alpha = {d['alpha']:g}: "
-                 f"{critical} -> {'significant' if d['significant'] else 'not significant'}")
+    if d["test"] == "t":
+        lines.append(f"paired t = {d['t']:.4g}, df = {d['df']}, p = {d['p']:.4g}, critical |t| at alpha = "
+                     f"{d['alpha']:g}: {d['critical_value']:.4g} -> "
+                     f"{'significant' if d['significant'] else 'not significant'}")
+        lines.append("Wilcoxon signed-rank (the source's test), for comparison:")
+    critical = "none (n too small for significance)" if w["critical_value"] is None else f"{w['critical_value']:g}"
+    lines.append(f"W = {w['W']:g}, p = {w['p']:.4g} ({w['method']}), n = {w['n']}"
+                 + (f" ({w['n_zero']} zero difference(s) dropped)" if w["n_zero"] else "")
+                 + f", critical value at alpha = {w['alpha']:g}: {critical} -> "
+                 + ("significant" if w["significant"] else "not significant"))
     lines.append(f"median difference {d['median_difference']:.4g}, matched-pairs rank-biserial r = "
                  f"{d['rank_biserial']:.3g}")
     for name, s in d["shapiro"].items():

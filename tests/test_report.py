@@ -52,7 +52,7 @@ def test_the_source_table_3_2_gives_the_published_conclusion():
     pd_rows = [5.25, 5.25, 8.49, 5.08, 8.92, 5.65]
     assert d["mean"]["PD"] == pytest.approx(np.mean(pd_rows)) and d["sd"]["PD"] == pytest.approx(np.std(pd_rows, ddof=1))
     text = invoke("report", "stats", "--table", TABLES / "table_3_2.csv", "--compare", "FC,PD", "--metric", "ssrms_deg")
-    assert "W = 0, p = 0.03125, n = 6" in flat(text.output) and "significant" in text.output
+    assert "W = 0, p = 0.03125 (exact), n = 6" in flat(text.output) and "significant" in text.output
 
 
 def test_the_source_table_3_5_is_not_significant():
