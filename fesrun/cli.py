@@ -44,18 +44,26 @@ def _fail(exc: FesrunError) -> None:
     raise typer.Exit(exc.exit_code) from None
 
 
+def _print_stale(paths: list) -> None:
+    for path in paths:
+        console.print(f"[yellow]note:[/] an earlier session that did not finish was marked aborted: {escape(str(path))}")
+
+
+def _print_clamp_counts(counts: dict) -> None:
+    shaped = {k: v for k, v in counts.items() if v}
+    if shaped:
+        console.print("stimulation clamp changed " + ", ".join(f"{v} command(s) ({k})" for k, v in shaped.items())
+                      + " -- see the 'clamp' column of the results file")
+
+
 def _report_identify(outcome, compare_with_plant: bool = False) -> None:
     from .validation import compare
-    for path in outcome.stale_marked:
-        console.print(f"[yellow]note:[/] an earlier session that did not finish was marked aborted: {escape(str(path))}")
+    _print_stale(outcome.stale_marked)
     console.print(fits_table(outcome.fits, outcome.alternatives))
     for fit in outcome.fits.values():
         for warning in fit.warnings:
             console.print(f"[yellow]warning ({fit.group}):[/] {escape(warning)}")
-    shaped = {k: v for k, v in outcome.clamp_counts.items() if v}
-    if shaped:
-        console.print("stimulation clamp changed " + ", ".join(f"{v} command(s) ({k})" for k, v in shaped.items())
-                      + " -- see the 'clamp' column of the results file")
+    _print_clamp_counts(outcome.clamp_counts)
     if compare_with_plant:
         console.print(comparison_table(compare(outcome.subject, outcome.plant)))
     console.print(f"subject file: [bold]{escape(str(outcome.subject_path))}[/]")
@@ -264,15 +272,11 @@ def _trial(controller: str, subject: str, protocol: Path | None, plant: Path | N
     if json_out:
         typer.echo(json.dumps(json_summary(outcome), default=float))
         return
-    for path in outcome.stale_marked:
-        console.print(f"[yellow]note:[/] an earlier session that did not finish was marked aborted: {escape(str(path))}")
+    _print_stale(outcome.stale_marked)
     console.print(trial_table(outcome.step_metrics))
     for warning in outcome.warnings:
         console.print(f"[yellow]warning:[/] {escape(warning)}")
-    shaped = {k: v for k, v in outcome.clamp_counts.items() if v}
-    if shaped:
-        console.print("stimulation clamp changed " + ", ".join(f"{v} command(s) ({k})" for k, v in shaped.items())
-                      + " -- see the 'clamp' column of the results file")
+    _print_clamp_counts(outcome.clamp_counts)
     console.print(f"session file: [bold]{escape(str(outcome.results_path))}[/]")
 
 

@@ -102,7 +102,7 @@ class Runner:
 
     def _loop(self, step: Step, plan: StepPlan, record: StepRecord) -> None:
         """Run a step's samples (the order within a sample is in the module docstring)."""
-        rig, store = self.rig, self.store
+        rig = self.rig
         stim, sensors, clock, fixture = rig.stimulator, rig.sensors, rig.clock, rig.fixture
         dt, ch, pw = self.dt_s, self.channel, self.pulse_width_us
         # plain lists and locals: this loop runs a hundred times per second of every session
@@ -110,8 +110,7 @@ class Runner:
         segments, phases = plan.segment.tolist(), plan.phase.tolist()
         append, n, duration = record.append, plan.n, plan.n * dt
         t0 = clock.now()
-        late_streak = 0
-        next_report = time.monotonic()
+        end_sample = _SampleEnd(self, step, duration).__call__
         for k in range(n):
             t = t0 + k * dt
             lock = locks[k]
@@ -126,19 +125,7 @@ class Runner:
             applied = stim.set_pulses(ch, command, pw)
             append(t, command, applied, CLAMP_CODES[stim.last_clamp], reading.encoder_counts, reading.force_N,
                    math.degrees(lock), segments[k], phases[k])
-            if store.error is not None:
-                raise DeviceError(f"writing the results file failed: {store.error}")
-            lateness = clock.wait_until(t + dt)
-            if lateness > dt:
-                late_streak += 1
-                if late_streak >= self.max_late_samples:
-                    raise DeadlineError(f"the loop was late by more than one sample ({dt * 1e3:.0f} ms) "
-                                        f"{late_streak} times in a row at t = {t:.2f} s")
-            else:
-                late_streak = 0
-            if self.progress is not None and time.monotonic() >= next_report:
-                self.progress(step, (k + 1) * dt, duration)
-                next_report = time.monotonic() + 0.1
+            end_sample(k, t)
 
 
     def _set_disturbance(self, torque_Nm: float) -> None:
@@ -153,7 +140,7 @@ class Runner:
         through the clamp; record the sample with the reference and the controller's estimates;
         wait. The controller learns what was *applied* (after the clamp) at the next sample.
         """
-        rig, store, ctrl = self.rig, self.store, link.controller
+        rig, ctrl = self.rig, link.controller
         stim, sensors, clock, fixture = rig.stimulator, rig.sensors, rig.clock, rig.fixture
         dt, ch, pw = self.dt_s, self.channel, self.pulse_width_us
         ref = plan.reference
@@ -174,8 +161,7 @@ class Runner:
         reading = sensors.read()
         ctrl.reset(t0, to_theta(reading.encoder_counts))
         applied_u, push = 0.0, 0.0
-        late_streak = 0
-        next_report = time.monotonic()
+        end_sample = _SampleEnd(self, step, duration).__call__
         for k in range(n):
             t = t0 + k * dt
             if pushes[k] != push:
@@ -196,19 +182,7 @@ class Runner:
                 col[i] = value
             append(t, current, applied, CLAMP_CODES[stim.last_clamp], reading.encoder_counts, reading.force_N,
                    math.nan, segments[k], 0)
-            if store.error is not None:
-                raise DeviceError(f"writing the results file failed: {store.error}")
-            lateness = clock.wait_until(t + dt)
-            if lateness > dt:
-                late_streak += 1
-                if late_streak >= self.max_late_samples:
-                    raise DeadlineError(f"the loop was late by more than one sample ({dt * 1e3:.0f} ms) "
-                                        f"{late_streak} times in a row at t = {t:.2f} s")
-            else:
-                late_streak = 0
-            if self.progress is not None and time.monotonic() >= next_report:
-                self.progress(step, (k + 1) * dt, duration)
-                next_report = time.monotonic() + 0.1
+            end_sample(k, t)
         self._set_disturbance(0.0)
 
 
@@ -267,6 +241,36 @@ class ControlLink:
         for name in self.controller.estimate_names:
             cols[f"est_{name}"] = (np.float64, ESTIMATE_UNITS.get(name, ""), f"controller estimate: {name}")
         return cols
+
+
+class _SampleEnd:
+    """The end of every sample, open- or closed-loop: the writer's health, pacing, deadlines, progress.
+
+    Raises :class:`DeviceError` if the results file's writer failed, and :class:`DeadlineError` after
+    ``max_late_samples`` consecutive samples later than one sample interval.
+    """
+
+    def __init__(self, runner: Runner, step: Step, duration_s: float):
+        self.runner, self.step, self.duration_s = runner, step, duration_s
+        self.late_streak = 0
+        self.next_report = time.monotonic()
+
+    def __call__(self, k: int, t: float) -> None:
+        r = self.runner
+        dt = r.dt_s
+        if r.store.error is not None:
+            raise DeviceError(f"writing the results file failed: {r.store.error}")
+        lateness = r.rig.clock.wait_until(t + dt)
+        if lateness > dt:
+            self.late_streak += 1
+            if self.late_streak >= r.max_late_samples:
+                raise DeadlineError(f"the loop was late by more than one sample ({dt * 1e3:.0f} ms) "
+                                    f"{self.late_streak} times in a row at t = {t:.2f} s")
+        else:
+            self.late_streak = 0
+        if r.progress is not None and time.monotonic() >= self.next_report:
+            r.progress(self.step, (k + 1) * dt, self.duration_s)
+            self.next_report = time.monotonic() + 0.1
 
 
 def _same_lock(a: float, b: float) -> bool:

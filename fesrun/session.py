@@ -9,9 +9,11 @@ from __future__ import annotations
 
 import re
 import secrets
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, replace
 from datetime import datetime, timezone
 from pathlib import Path
+from typing import Iterator
 
 from . import __version__
 from .errors import FesrunError, InputError, RunAborted
@@ -93,17 +95,53 @@ def check_subject_id(subject_id: str) -> str:
     return subject_id
 
 
+def check_folders(folders: dict) -> None:
+    """Raise :class:`InputError` if an option's folder (``{"--results": path}``) exists as a file."""
+    for option, folder in folders.items():
+        if folder.exists() and not folder.is_dir():
+            raise InputError(f"{option} {folder} is a file, not a folder")
+
+
+def check_seed(seed: int | None) -> int:
+    """Return ``seed``, or a fresh random one (recorded in the session file); reject one out of range."""
+    if seed is None:
+        return secrets.randbelow(2**31)
+    if not 0 <= seed < 2**63:
+        raise InputError(f"--seed {seed} must be between 0 and 2**63 - 1")
+    return int(seed)
+
+
+def run_limits(protocol: Protocol, person_max_mA: float, rig_config: SimRigConfig) -> StimulationLimits:
+    """Return the run's stimulation clamp: the lowest of the protocol's, the participant's and the rig's ceiling.
+
+    Raises :class:`InputError` if the protocol's channel isn't the rig's quadriceps channel, if a
+    step asks for more than the limit, or if the slew limit can't raise the current by one step
+    within a sample.
+    """
+    stim = protocol.stimulation
+    if stim["channel"] != rig_config.quadriceps_channel:
+        raise InputError(f"{protocol.path}: stimulation.channel = {stim['channel']} but the rig's "
+                         f"quadriceps electrodes are on channel {rig_config.quadriceps_channel}")
+    max_mA = min(stim["max_mA"], person_max_mA, rig_config.ceiling_mA)
+    peak = summarize(protocol).peak_mA
+    if peak > max_mA + 1e-9:
+        raise InputError(f"{protocol.path}: the protocol asks for {peak:g} mA but this run is limited to "
+                         f"{max_mA:g} mA (protocol {stim['max_mA']:g}, participant {person_max_mA:g}, "
+                         f"rig ceiling {rig_config.ceiling_mA:g})")
+    if rig_config.slew_mA_per_s * protocol.dt_s < rig_config.current_resolution_mA:
+        raise InputError(f"the rig's slew limit ({rig_config.slew_mA_per_s:g} mA/s) can't raise the current by one "
+                         f"step ({rig_config.current_resolution_mA:g} mA) within a sample ({protocol.dt_s:g} s)")
+    return StimulationLimits(max_mA=max_mA, slew_mA_per_s=rig_config.slew_mA_per_s)
+
+
 def prepare_identify(subject_id: str, protocol_path: str | Path | None = None, plant_path: str | Path | None = None,
                      seed: int | None = None, subjects_dir: str | Path = "subjects",
                      results_dir: str | Path = "results", rig_path: str | Path | None = None) -> PreparedSession:
     """Validate everything an identification needs; raise :class:`InputError` (exit 2) on any problem."""
     check_subject_id(subject_id)
     subjects_dir, results_dir = Path(subjects_dir), Path(results_dir)
-    for option, folder in (("--subjects", subjects_dir), ("--results", results_dir)):
-        if folder.exists() and not folder.is_dir():
-            raise InputError(f"{option} {folder} is a file, not a folder")
-    if seed is not None and not 0 <= seed < 2**63:
-        raise InputError(f"--seed {seed} must be between 0 and 2**63 - 1")
+    check_folders({"--subjects": subjects_dir, "--results": results_dir})
+    seed = check_seed(seed)
     subject_file = subjects_dir / f"{subject_id}.yaml"
     existing = load_subject(subject_file, require_model=False) if subject_file.is_file() else None
     if existing is not None and existing.id != subject_id:
@@ -115,25 +153,11 @@ def prepare_identify(subject_id: str, protocol_path: str | Path | None = None, p
     protocol = load_protocol(protocol_path or builtin_protocol("identify"), known=known)
     if existing is not None:
         _check_pulse_train(existing, subject_file, protocol)
-    if protocol.stimulation["channel"] != rig_config.quadriceps_channel:
-        raise InputError(f"{protocol.path}: stimulation.channel = {protocol.stimulation['channel']} but the rig's "
-                         f"quadriceps electrodes are on channel {rig_config.quadriceps_channel}")
     # The participant's own limit: their subject file if there is one, else the plant's (for a
     # virtual participant the plant file stands for the person).
     person_max = existing.stimulation.max_mA if existing is not None else plant.stimulation.max_mA
-    max_mA = min(protocol.stimulation["max_mA"], person_max, rig_config.ceiling_mA)
-    peak = summarize(protocol).peak_mA
-    if peak > max_mA + 1e-9:
-        raise InputError(f"{protocol.path}: the protocol asks for {peak:g} mA but this run is limited to "
-                         f"{max_mA:g} mA (protocol {protocol.stimulation['max_mA']:g}, participant {person_max:g}, "
-                         f"rig ceiling {rig_config.ceiling_mA:g})")
-    if rig_config.slew_mA_per_s * protocol.dt_s < rig_config.current_resolution_mA:
-        raise InputError(f"the rig's slew limit ({rig_config.slew_mA_per_s:g} mA/s) can't raise the current by one "
-                         f"step ({rig_config.current_resolution_mA:g} mA) within a sample ({protocol.dt_s:g} s)")
-    limits = StimulationLimits(max_mA=max_mA, slew_mA_per_s=rig_config.slew_mA_per_s)
-    if seed is None:
-        seed = secrets.randbelow(2**31)
-    return PreparedSession(subject_id, protocol, plant, plant_path, existing, rig_config, limits, int(seed),
+    limits = run_limits(protocol, person_max, rig_config)
+    return PreparedSession(subject_id, protocol, plant, plant_path, existing, rig_config, limits, seed,
                            subjects_dir, results_dir, person_max)
 
 
@@ -217,6 +241,40 @@ def stop_reason(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {exc}"
 
 
+def run_attrs(protocol: Protocol, rig_config: SimRigConfig, plant_path: Path, plant: Subject, seed: int,
+              realtime: bool, limits: StimulationLimits) -> dict:
+    """Return the session attributes every run records: protocol (text and hash), rig, plant, seed, limits."""
+    return {"protocol_path": protocol.path, "protocol_name": protocol.name, "protocol_text": protocol.text,
+            "protocol_sha256": protocol.sha256, "rig": {"kind": "sim", **rig_config.as_dict()},
+            "plant_path": str(plant_path), "plant": subject_text(plant), "seed": seed, "realtime": realtime,
+            "limits": {"max_mA": limits.max_mA, "slew_mA_per_s": limits.slew_mA_per_s}}
+
+
+@contextmanager
+def guarded_run(rig, store: SessionStore) -> Iterator[None]:
+    """Run a session's block with SIGTERM as Ctrl-C; on any error stop stimulation *first*, then close the file.
+
+    The session file is then marked ``aborted`` with the reason and keeps its samples; Ctrl-C, SIGTERM
+    and fesrun's own errors leave as :class:`RunAborted`. The rig is closed in every case.
+    """
+    try:
+        with sigterm_as_interrupt():
+            yield
+    except BaseException as exc:
+        rig.stimulator.stop()                           # first, whatever happened
+        reason = stop_reason(exc)
+        try:
+            store.set_attrs(clamp_counts=rig.stimulator.clamp_counts)
+        finally:
+            store.finish("aborted", reason)             # even if the file can't take more attributes
+        if isinstance(exc, (KeyboardInterrupt, FesrunError)):
+            raise RunAborted(f"{reason}; stimulation is off and the samples are kept in {store.path}",
+                             str(store.path)) from exc
+        raise
+    finally:
+        rig.close()                                     # (stimulation is already off; a real rig frees its port)
+
+
 def run_identify(prepared: PreparedSession, realtime: bool = False, progress: ProgressFn | None = None,
                  on_fit=None) -> IdentifyOutcome:
     """Run a prepared identification on the simulated rig and write the subject file.
@@ -239,15 +297,9 @@ def run_identify(prepared: PreparedSession, realtime: bool = False, progress: Pr
     """
     p = prepared
     protocol = p.protocol
-    attrs = {
-        "protocol_path": protocol.path, "protocol_name": protocol.name, "protocol_text": protocol.text,
-        "protocol_sha256": protocol.sha256,
-        "subject_snapshot": subject_text(p.existing) if p.existing is not None else "",
-        "rig": {"kind": "sim", **p.rig_config.as_dict()}, "plant_path": str(p.plant_path),
-        "plant": subject_text(p.plant), "seed": p.seed, "realtime": realtime,
-        "limits": {"max_mA": p.limits.max_mA, "slew_mA_per_s": p.limits.slew_mA_per_s},
-        "person_max_mA": p.person_max_mA,
-    }
+    attrs = {**run_attrs(protocol, p.rig_config, p.plant_path, p.plant, p.seed, realtime, p.limits),
+             "subject_snapshot": subject_text(p.existing) if p.existing is not None else "",
+             "person_max_mA": p.person_max_mA}
     rig = make_sim_rig(p.plant, p.rig_config, p.limits, p.seed, realtime)
     check_rig(rig)
     attrs["calibration"] = asdict(rig.calibration)
@@ -256,39 +308,25 @@ def run_identify(prepared: PreparedSession, realtime: bool = False, progress: Pr
     runner = Runner(rig, store, stim_settings["channel"], stim_settings["pulse_width_us"], protocol.sample_rate_Hz,
                     progress=progress)
     ident = Identification(base=p.existing)
-    try:
-        with sigterm_as_interrupt():
-            rig.stimulator.start(stim_settings["frequency_Hz"], stim_settings["pulse_width_us"])
-            for step in protocol.steps:
-                plan = compile_step(step, ident.plan_context(protocol.sample_rate_Hz))
-                record = runner.run_step(step, plan)
-                samples = StepSamples.from_columns(record.group, record.attrs, record.view(), rig.calibration)
-                for fit in ident.add_step(samples):
-                    store.write_fit(f"pass1_{fit.group}", fit.as_record())
-                    if on_fit is not None:
-                        on_fit(fit)
-            rig.stimulator.stop()
-            ident.refine()
-            for group, fit in ident.fits.items():
-                store.write_fit(group, fit.as_record())
-            for group, fit in ident.alternatives.items():
-                store.write_fit(f"alternative_{group}", fit.as_record())
-            subject = _identified_subject(ident, p.subject_id, p.existing, p.person_max_mA, protocol, store.path,
-                                          p.plant.control)
-            store.set_attrs(identified_subject=subject_text(subject))
-    except BaseException as exc:
-        rig.stimulator.stop()                           # first, whatever happened
-        reason = stop_reason(exc)
-        try:
-            store.set_attrs(clamp_counts=rig.stimulator.clamp_counts)
-        finally:
-            store.finish("aborted", reason)             # even if the file can't take more attributes
-        if isinstance(exc, (KeyboardInterrupt, FesrunError)):
-            raise RunAborted(f"{reason}; stimulation is off and the samples are kept in {store.path}",
-                             str(store.path)) from exc
-        raise
-    finally:
-        rig.close()                                     # (stimulation is already off; a real rig frees its port)
+    with guarded_run(rig, store):
+        rig.stimulator.start(stim_settings["frequency_Hz"], stim_settings["pulse_width_us"])
+        for step in protocol.steps:
+            plan = compile_step(step, ident.plan_context(protocol.sample_rate_Hz))
+            record = runner.run_step(step, plan)
+            samples = StepSamples.from_columns(record.group, record.attrs, record.view(), rig.calibration)
+            for fit in ident.add_step(samples):
+                store.write_fit(f"pass1_{fit.group}", fit.as_record())
+                if on_fit is not None:
+                    on_fit(fit)
+        rig.stimulator.stop()
+        ident.refine()
+        for group, fit in ident.fits.items():
+            store.write_fit(group, fit.as_record())
+        for group, fit in ident.alternatives.items():
+            store.write_fit(f"alternative_{group}", fit.as_record())
+        subject = _identified_subject(ident, p.subject_id, p.existing, p.person_max_mA, protocol, store.path,
+                                      p.plant.control)
+        store.set_attrs(identified_subject=subject_text(subject))
     store.set_attrs(clamp_counts=rig.stimulator.clamp_counts)
     protocol_time = rig.clock.now()
     store.finish("complete")

@@ -9,23 +9,22 @@ starts (exit code 2, nothing stimulated, no results file).
 from __future__ import annotations
 
 import math
-import secrets
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
 from .control.registry import CONTROLLERS
-from .errors import DeviceError, FesrunError, InputError, ProtocolFileError, RunAborted, SubjectFileError
+from .errors import DeviceError, InputError, ProtocolFileError, SubjectFileError
 from .metrics import (contraction_torque, normalized_torque_time_integral, peak_torque, solve_time_stats,
                       tracking_metrics)
 from .models.knee import with_added_mass
-from .plans import PlanContext, compile_step, summarize
+from .plans import PlanContext, compile_step
 from .protocols import Protocol, builtin_protocol, load_protocol
 from .records import StepRecord
 from .rig import SimRigConfig, StimulationLimits, check_rig, load_rig_config, make_sim_rig
-from .runner import ControlLink, ProgressFn, Runner, sigterm_as_interrupt
-from .session import check_subject_id, stop_reason
+from .runner import ControlLink, ProgressFn, Runner
+from .session import check_folders, check_seed, check_subject_id, guarded_run, run_attrs, run_limits
 from .store import SessionStore
 from .subjects import Subject, find_virtual_subject, load_subject, subject_text
 from .yamlio import Document, check_mapping, check_value, load_document
@@ -121,10 +120,8 @@ def prepare_trial(controller: str, subject_id: str, protocol_path: str | Path | 
         raise InputError(f"unknown controller {controller!r}; the controllers are: {', '.join(CONTROLLERS)}")
     check_subject_id(subject_id)
     subjects_dir, results_dir = Path(subjects_dir), Path(results_dir)
-    if results_dir.exists() and not results_dir.is_dir():
-        raise InputError(f"--results {results_dir} is a file, not a folder")
-    if seed is not None and not 0 <= seed < 2**63:
-        raise InputError(f"--seed {seed} must be between 0 and 2**63 - 1")
+    check_folders({"--results": results_dir})
+    seed = check_seed(seed)
     subject_path = subjects_dir / f"{subject_id}.yaml"
     if not subject_path.is_file():
         raise InputError(f"{subject_path}: no subject file; identify the participant first "
@@ -149,27 +146,15 @@ def prepare_trial(controller: str, subject_id: str, protocol_path: str | Path | 
                          f"{stim['frequency_Hz']:g} Hz but {subject_path} was identified with "
                          f"{have.pulse_width_us:g} us at {have.frequency_Hz:g} Hz: its parameters hold only for "
                          f"that pulse train")
-    if stim["channel"] != rig_config.quadriceps_channel:
-        raise InputError(f"{protocol.path}: stimulation.channel = {stim['channel']} but the rig's quadriceps "
-                         f"electrodes are on channel {rig_config.quadriceps_channel}")
-    max_mA = min(stim["max_mA"], have.max_mA, rig_config.ceiling_mA)
-    if have.saturation_mA > max_mA + 1e-9:
+    limits = run_limits(protocol, have.max_mA, rig_config)
+    if have.saturation_mA > limits.max_mA + 1e-9:
         raise InputError(f"{subject_path}: saturation_mA = {have.saturation_mA:g} is above this run's limit of "
-                         f"{max_mA:g} mA (protocol {stim['max_mA']:g}, participant {have.max_mA:g}, rig "
+                         f"{limits.max_mA:g} mA (protocol {stim['max_mA']:g}, participant {have.max_mA:g}, rig "
                          f"{rig_config.ceiling_mA:g}); a controller at full stimulation would be clamped")
-    peak = summarize(protocol).peak_mA
-    if peak > max_mA + 1e-9:
-        raise InputError(f"{protocol.path}: the protocol asks for {peak:g} mA but this run is limited to {max_mA:g} mA")
-    if rig_config.slew_mA_per_s * protocol.dt_s < rig_config.current_resolution_mA:
-        raise InputError(f"the rig's slew limit ({rig_config.slew_mA_per_s:g} mA/s) can't raise the current by one "
-                         f"step ({rig_config.current_resolution_mA:g} mA) within a sample ({protocol.dt_s:g} s)")
-    limits = StimulationLimits(max_mA=max_mA, slew_mA_per_s=rig_config.slew_mA_per_s)
-    if seed is None:
-        seed = secrets.randbelow(2**31)
     if leg and not leg.replace("_", "").replace("-", "").isalnum():
         raise InputError(f"--leg {leg!r} may hold only letters, digits, '_' and '-' (e.g. RL, LL)")
     return PreparedTrial(controller, settings, source, subject, subject_path, protocol, plant, plant_path, rig_config,
-                         limits, int(seed), results_dir, leg)
+                         limits, seed, results_dir, leg)
 
 
 def model_for_step(subject: Subject, added_mass_kg: float, model_knows_mass: bool, lever_m: float) -> Subject:
@@ -240,75 +225,57 @@ def run_trial(prepared: PreparedTrial, realtime: bool = False, progress: Progres
     p = prepared
     protocol = p.protocol
     spec = CONTROLLERS[p.controller]
-    attrs = {
-        "controller": p.controller, "leg": p.leg, "controller_settings": p.settings, "controller_settings_source": p.settings_source,
-        "subject_path": str(p.subject_path), "subject": subject_text(p.subject),
-        "protocol_path": protocol.path, "protocol_name": protocol.name, "protocol_text": protocol.text,
-        "protocol_sha256": protocol.sha256, "rig": {"kind": "sim", **p.rig_config.as_dict()},
-        "plant_path": str(p.plant_path), "plant": subject_text(p.plant), "seed": p.seed, "realtime": realtime,
-        "limits": {"max_mA": p.limits.max_mA, "slew_mA_per_s": p.limits.slew_mA_per_s},
-    }
-    rig = make_sim_rig(p.plant, p.rig_config, p.limits, p.seed, realtime)
-    check_rig(rig)
-    attrs["calibration"] = asdict(rig.calibration)
+    attrs = {**run_attrs(protocol, p.rig_config, p.plant_path, p.plant, p.seed, realtime, p.limits),
+             "controller": p.controller, "leg": p.leg, "controller_settings": p.settings,
+             "controller_settings_source": p.settings_source,
+             "subject_path": str(p.subject_path), "subject": subject_text(p.subject)}
     stim = protocol.stimulation
     have = p.subject.stimulation
-    # Controllers are built (and the NMPC's solver compiled) before anything is stimulated.
-    links = {}
+    # Controllers are built (and the NMPC's solver compiled) before the rig is even opened.
+    controllers = {}
     for step in protocol.steps:
         if step.kind == "closed_loop":
             model = model_for_step(p.subject, step.params["added_mass_kg"], step.params["model_knows_mass"],
-                                   rig.calibration.lever_m)
+                                   p.rig_config.lever_m)
             try:
-                controller = spec.build(model, protocol.dt_s, p.settings)
+                controllers[step.index] = (spec.build(model, protocol.dt_s, p.settings), model.knee.theta_eq)
             except (ValueError, ArithmeticError) as exc:
                 raise InputError(f"the {p.controller} controller can't be built for {p.subject_path}: {exc}") from None
-            links[step.index] = ControlLink(controller, rig.calibration, model.knee.theta_eq, have.threshold_mA,
-                                            have.saturation_mA)
+    rig = make_sim_rig(p.plant, p.rig_config, p.limits, p.seed, realtime)
+    check_rig(rig)
+    attrs["calibration"] = asdict(rig.calibration)
+    links = {index: ControlLink(controller, rig.calibration, theta_eq, have.threshold_mA, have.saturation_mA)
+             for index, (controller, theta_eq) in controllers.items()}
     store = SessionStore.create(p.results_dir, p.subject.id, f"trial-{p.controller}", attrs)
     runner = Runner(rig, store, stim["channel"], stim["pulse_width_us"], protocol.sample_rate_Hz, progress=progress)
     ctx = PlanContext(protocol.sample_rate_Hz, threshold_mA=have.threshold_mA, saturation_mA=have.saturation_mA)
     step_metrics: dict = {}
     peaks: dict = {}
     warnings: list = []
-    try:
-        with sigterm_as_interrupt():
-            rig.stimulator.start(stim["frequency_Hz"], stim["pulse_width_us"])
-            for step in protocol.steps:
-                plan = compile_step(step, ctx)
-                link = links.get(step.index)
-                if plan.closed_loop:
-                    _hang_weight(rig, plan.reference.added_mass_kg)
-                record = runner.run_step(step, plan, link)
-                if plan.closed_loop:
-                    _hang_weight(rig, 0.0)
-                    metrics = _closed_loop_metrics(record, plan.reference.windows_s, link.controller.estimate_names)
-                    infeasible = getattr(link.controller, "infeasible_set_points", [])
-                    for theta in infeasible:
-                        warnings.append(f"{step.name}: the model can't hold {math.degrees(theta):.1f} deg "
-                                        f"(more than full activation needed)")
-                elif step.kind == "contraction":
-                    metrics = _contraction_metrics(record, rig.calibration, peaks, step.params["normalize_by"])
-                    peaks[step.name] = metrics["peak_torque_Nm"]
-                else:
-                    continue
-                step_metrics[record.group] = metrics
-            rig.stimulator.stop()
-            summary = summary_metrics(step_metrics)
-            store.set_attrs(metrics={"summary": summary, "steps": step_metrics})
-    except BaseException as exc:
-        rig.stimulator.stop()                           # first, whatever happened
-        reason = stop_reason(exc)
-        try:
-            store.set_attrs(clamp_counts=rig.stimulator.clamp_counts)
-        finally:
-            store.finish("aborted", reason)
-        if isinstance(exc, (KeyboardInterrupt, FesrunError)):
-            raise RunAborted(f"{reason}; stimulation is off and the samples are kept in {store.path}",
-                             str(store.path)) from exc
-        raise
-    finally:
-        rig.close()
+    with guarded_run(rig, store):
+        rig.stimulator.start(stim["frequency_Hz"], stim["pulse_width_us"])
+        for step in protocol.steps:
+            plan = compile_step(step, ctx)
+            link = links.get(step.index)
+            if plan.closed_loop:
+                _hang_weight(rig, plan.reference.added_mass_kg)
+            record = runner.run_step(step, plan, link)
+            if plan.closed_loop:
+                _hang_weight(rig, 0.0)
+                metrics = _closed_loop_metrics(record, plan.reference.windows_s, link.controller.estimate_names)
+                infeasible = getattr(link.controller, "infeasible_set_points", [])
+                for theta in infeasible:
+                    warnings.append(f"{step.name}: the model can't hold {math.degrees(theta):.1f} deg "
+                                    f"(more than full activation needed)")
+            elif step.kind == "contraction":
+                metrics = _contraction_metrics(record, rig.calibration, peaks, step.params["normalize_by"])
+                peaks[step.name] = metrics["peak_torque_Nm"]
+            else:
+                continue
+            step_metrics[record.group] = metrics
+        rig.stimulator.stop()
+        summary = summary_metrics(step_metrics)
+        store.set_attrs(metrics={"summary": summary, "steps": step_metrics})
     store.set_attrs(clamp_counts=rig.stimulator.clamp_counts)
     store.finish("complete")
     return TrialOutcome(p, store.path, summary, step_metrics, dict(rig.stimulator.clamp_counts), store.stale_marked,
