@@ -16,8 +16,8 @@ import time
 from pathlib import Path
 
 import fesrun.identify.procedure as procedure
-from fesrun.protocols import builtin_protocol
-from fesrun.session import prepare_identify, run_identify
+from fesrun.protocol.schema import builtin_protocol
+from fesrun.experiments.identify import prepare_identify, run_identify
 
 
 def main(names: list[str]) -> None:

@@ -38,7 +38,8 @@ from fesrun.control.knee_ocp import (ALPHA, BETA, C0, C1, C2, C3, D1, D2, D3, D4
 from fesrun.control.nmpc import KEYS, NMPCController
 from fesrun.models import current_for_stimulation, normalized_stimulation
 from fesrun.rig.sim import SimPlant
-from fesrun.subjects import Subject, load_subject
+from fesrun.io.subjects import load_subject
+from fesrun.models.subject import Subject
 
 ROOT = Path(__file__).resolve().parents[1]
 DT_S = 0.01

@@ -18,10 +18,10 @@ import tempfile
 import time
 from pathlib import Path
 
-from fesrun.protocols import builtin_protocol
-from fesrun.session import prepare_identify, run_identify
-from fesrun.subjects import find_virtual_subject
-from fesrun.trial import prepare_trial, run_trial
+from fesrun.protocol.schema import builtin_protocol
+from fesrun.experiments.identify import prepare_identify, run_identify
+from fesrun.io.subjects import find_virtual_subject
+from fesrun.experiments.trial import prepare_trial, run_trial
 
 CHAPTER4 = {"formulation": "chapter4", "offset_free": False}
 

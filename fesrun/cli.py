@@ -57,7 +57,7 @@ def _print_clamp_counts(counts: dict) -> None:
 
 
 def _report_identify(outcome, compare_with_plant: bool = False) -> None:
-    from .validation import compare
+    from .analysis.plant_comparison import compare
     _print_stale(outcome.stale_marked)
     console.print(fits_table(outcome.fits, outcome.alternatives))
     for fit in outcome.fits.values():
@@ -72,8 +72,8 @@ def _report_identify(outcome, compare_with_plant: bool = False) -> None:
 
 def _identify(subject: str, protocol: Path | None, plant: Path | None, seed, realtime: bool, subjects: Path,
               results: Path, rig: Path | None, compare_with_plant: bool = False) -> None:
-    from .plans import summarize
-    from .session import prepare_identify, run_identify
+    from .protocol.plans import summarize
+    from .experiments.identify import prepare_identify, run_identify
     try:
         prepared = prepare_identify(subject, protocol, plant, seed, subjects, results, rig)
         summary = summarize(prepared.protocol)
@@ -126,14 +126,14 @@ def demo(
     realtime: Realtime = False,
 ) -> None:
     """Run a short simulated session end to end on the built-in participant P1."""
-    from .protocols import builtin_protocol
-    from .subjects import find_virtual_subject
+    from .protocol.schema import builtin_protocol
+    from .io.subjects import find_virtual_subject
     plant = find_virtual_subject("P1")
     _identify("DEMO", builtin_protocol("demo"), plant, seed, realtime, subjects, results, None,
               compare_with_plant=True)
     _trial("nmpc", "DEMO", builtin_protocol("regulation-40"), plant, seed, realtime, subjects, results, None, None,
            False)
-    from .figures import subject_figures
+    from .analysis.figures import subject_figures
     paths = subject_figures(results, "DEMO")
     console.print(f"report: {len(paths) // 2} figures of both sessions (PNG and PDF) in "
                   f"[bold]{escape(str(paths[0].parent))}[/]" if paths else "report: no figures")
@@ -150,7 +150,7 @@ def refit(
     subjects: SubjectsDir = Path("subjects"),
 ) -> None:
     """Fit a recorded identification session again, without stimulating."""
-    from .session import refit_session
+    from .experiments.identify import refit_session
     try:
         outcome = refit_session(results_file, subjects)
     except FesrunError as exc:
@@ -168,7 +168,7 @@ def protocol_check(
                                                          "a ramp), as `identify` allows.")] = None,
 ) -> None:
     """Validate a protocol and print its dry run; nothing runs."""
-    from .session import check_protocol
+    from .experiments.identify import check_protocol
     try:
         protocol, summary = check_protocol(file, subject)
     except FesrunError as exc:
@@ -188,7 +188,7 @@ def protocol_kinds(
 ) -> None:
     """List the protocol step kinds and their settings."""
     from .display import step_kinds_table
-    from .protocols import STEP_KINDS
+    from .protocol.schema import STEP_KINDS
     if kind is not None and kind not in STEP_KINDS:
         _fail(InputError(f"unknown step kind {kind!r}; the kinds are: {', '.join(STEP_KINDS)}"))
     console.print(step_kinds_table(STEP_KINDS, kind))
@@ -254,9 +254,9 @@ def _trial(controller: str, subject: str, protocol: Path | None, plant: Path | N
            leg: str = "") -> None:
     import json
     from .display import trial_table
-    from .plans import summarize
-    from .protocols import builtin_protocol
-    from .trial import DEFAULT_PROTOCOL, json_summary, prepare_trial, run_trial
+    from .protocol.plans import summarize
+    from .protocol.schema import builtin_protocol
+    from .experiments.trial import DEFAULT_PROTOCOL, json_summary, prepare_trial, run_trial
     out = err_console if json_out else console
     try:
         prepared = prepare_trial(controller, subject, protocol or builtin_protocol(DEFAULT_PROTOCOL), plant, seed,
@@ -297,7 +297,7 @@ def controller_show(
 ) -> None:
     """Print what a controller will use for a subject."""
     import json
-    from .trial import describe_controller as describe
+    from .experiments.trial import describe_controller as describe
     from .display import matrix_text
     try:
         info = describe(controller, subject, at_deg, protocol, subjects, _parse_sets(set_))
@@ -376,8 +376,8 @@ def report_stats(
 ) -> None:
     """Compare two conditions on one metric, paired by subject and leg."""
     import json
-    from .report import as_json, collect_sessions, markdown, pair, read_table, write_csv
-    from .report import compare as run_compare
+    from .analysis.report import as_json, collect_sessions, markdown, pair, read_table, write_csv
+    from .analysis.report import compare as run_compare
     try:
         if test not in ("auto", "wilcoxon", "t"):
             raise InputError(f"--test {test!r}: use auto, wilcoxon or t")
@@ -410,8 +410,8 @@ def report_figures(
     out: Annotated[Optional[Path], typer.Option(help="Folder for the figures. Default: RESULTS/SUBJECT/figures.")] = None,
 ) -> None:
     """Draw every fit and trial of a subject."""
-    from .figures import subject_figures
-    from .session import check_subject_id
+    from .analysis.figures import subject_figures
+    from .experiments.identify import check_subject_id
     try:
         check_subject_id(subject)
         if not (results / subject).is_dir():
@@ -435,8 +435,8 @@ def report_export(
     out: Annotated[Optional[Path], typer.Option(help="Folder for the files. Default: RESULTS/SUBJECT/export.")] = None,
 ) -> None:
     """Export sessions to MATLAB or CSV."""
-    from .report import export
-    from .session import check_subject_id
+    from .analysis.report import export
+    from .experiments.identify import check_subject_id
     try:
         check_subject_id(subject)
         paths = export(results, subject, fmt, session, out)

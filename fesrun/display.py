@@ -10,9 +10,9 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 from rich.table import Table
 
 from .identify.result import FitResult
-from .plans import ProtocolSummary
-from .subjects import PARAM_UNITS
-from .validation import Comparison
+from .protocol.plans import ProtocolSummary
+from .models.subject import PARAM_UNITS
+from .analysis.plant_comparison import Comparison
 
 GROUP_TITLES = {
     "recruitment": "T1 recruitment", "passive": "T2 passive+gravity", "torque_length": "T3 torque-length",

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 
-from fesrun.protocols import builtin_protocol
-from fesrun.session import prepare_identify, run_identify
-from fesrun.subjects import find_virtual_subject
+from fesrun.protocol.schema import builtin_protocol
+from fesrun.experiments.identify import prepare_identify, run_identify
+from fesrun.io.subjects import find_virtual_subject
 
 
 @pytest.fixture(scope="session")

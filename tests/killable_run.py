@@ -15,7 +15,7 @@ import sys
 
 from fesrun.cli import main
 from fesrun.rig.sim import SimStimulator
-from fesrun.store import SessionStore
+from fesrun.io.store import SessionStore
 
 
 def trace(events_path: str) -> None:

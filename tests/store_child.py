@@ -1,4 +1,4 @@
-"""Child process for the SIGKILL test of ``fesrun.store``: streams rows until it is killed.
+"""Child process for the SIGKILL test of ``fesrun.io.store``: streams rows until it is killed.
 
 Usage: ``python tests/store_child.py RESULTS_DIR [FLUSH_INTERVAL_S]``. Prints ``path <file>`` once,
 then ``flushed <n>`` each time the writer has flushed more rows. Row ``i`` holds known values
@@ -8,9 +8,9 @@ then ``flushed <n>`` each time the writer has flushed more rows. Row ``i`` holds
 import sys
 import time
 
-from fesrun.records import StepRecord
+from fesrun.io.records import StepRecord
 from fesrun.rig.interfaces import Calibration
-from fesrun.store import SessionStore
+from fesrun.io.store import SessionStore
 
 RATE_HZ = 2000
 BATCH = 20   # rows per 10 ms

@@ -14,8 +14,8 @@ import pytest
 from typer.testing import CliRunner
 
 from fesrun.cli import app
-from fesrun.protocols import builtin_protocol
-from fesrun.subjects import find_virtual_subject, load_subject
+from fesrun.protocol.schema import builtin_protocol
+from fesrun.io.subjects import find_virtual_subject, load_subject
 
 DATA = Path(__file__).parent / "data" / "protocols"
 P1_TEXT = find_virtual_subject("P1").read_text(encoding="utf-8")
@@ -419,7 +419,7 @@ def test_identify_subjects_is_a_file(tmp_path, dirs):
 
 def test_protocol_kinds_lists_every_kind_and_setting(monkeypatch):
     from fesrun import cli
-    from fesrun.protocols import STEP_KINDS
+    from fesrun.protocol.schema import STEP_KINDS
     monkeypatch.setattr(cli.console, "width", 300)          # wide enough that no word is split
     result = invoke("protocol", "kinds")
     assert result.exit_code == 0, result.output

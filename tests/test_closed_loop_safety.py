@@ -13,12 +13,12 @@ import pytest
 
 from fesrun.control.base import Command
 from fesrun.errors import SafetyLimitError
-from fesrun.plans import PlanContext, compile_step
-from fesrun.protocols import load_protocol
+from fesrun.protocol.plans import PlanContext, compile_step
+from fesrun.protocol.schema import load_protocol
 from fesrun.rig import SimRigConfig, StimulationLimits, make_sim_rig
-from fesrun.runner import ControlLink, Runner
-from fesrun.store import SessionStore, open_session
-from fesrun.subjects import find_virtual_subject, load_subject
+from fesrun.engine.runner import ControlLink, Runner
+from fesrun.io.store import SessionStore, open_session
+from fesrun.io.subjects import find_virtual_subject, load_subject
 
 PROTOCOL = """\
 name: safety

@@ -18,13 +18,13 @@ import pytest
 from matplotlib.image import imread
 
 from fesrun.errors import RunAborted
-from fesrun.figures import (DPI, HEIGHTS_IN, WIDTH_IN, FigureWarning, contractions_comparison_figure,
+from fesrun.analysis.figures import (DPI, HEIGHTS_IN, WIDTH_IN, FigureWarning, contractions_comparison_figure,
                             draw_session_figures, fitness_comparison_figure, session_figures, subject_figures)
-from fesrun.protocols import builtin_protocol
-from fesrun.session import prepare_identify, run_identify
-from fesrun.store import open_session
-from fesrun.subjects import find_virtual_subject
-from fesrun.trial import prepare_trial, run_trial
+from fesrun.protocol.schema import builtin_protocol
+from fesrun.experiments.identify import prepare_identify, run_identify
+from fesrun.io.store import open_session
+from fesrun.io.subjects import find_virtual_subject
+from fesrun.experiments.trial import prepare_trial, run_trial
 
 IDENTIFY_FIGURES = ["threshold-ramp", "push-pull", "torque-length", "activation", "pendulum", "sinusoid",
                     "fatigue-record", "fatigue-fit"]

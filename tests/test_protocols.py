@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from fesrun.errors import InputError, ProtocolFileError
-from fesrun.plans import PlanContext, compile_step, summarize
-from fesrun.protocols import STEP_KINDS, builtin_protocol, load_protocol
+from fesrun.protocol.plans import PlanContext, compile_step, summarize
+from fesrun.protocol.schema import STEP_KINDS, builtin_protocol, load_protocol
 
 PATH = "protocols/test.yaml"
 

@@ -13,12 +13,12 @@ import pytest
 from typer.testing import CliRunner
 
 from fesrun.cli import app
-from fesrun.protocols import builtin_protocol
-from fesrun.report import collect_sessions, pair, read_table
+from fesrun.protocol.schema import builtin_protocol
+from fesrun.analysis.report import collect_sessions, pair, read_table
 from fesrun.rig.sim import SimPlant
-from fesrun.store import open_session
-from fesrun.subjects import find_virtual_subject, load_subject, save_subject
-from fesrun.trial import prepare_trial, run_trial
+from fesrun.io.store import open_session
+from fesrun.io.subjects import find_virtual_subject, load_subject, save_subject
+from fesrun.experiments.trial import prepare_trial, run_trial
 
 TABLES = Path(__file__).parent / "data" / "tables"
 runner = CliRunner()

@@ -1,4 +1,4 @@
-"""The sampled loop (fesrun.runner.Runner) on a simulated rig, with a session store in tmp_path.
+"""The sampled loop (fesrun.engine.runner.Runner) on a simulated rig, with a session store in tmp_path.
 
 What is checked: one row per planned sample at 1/rate spacing, the plan's commands recorded as
 they were asked for, the applied current never above the rig's limit and the clamp column saying
@@ -16,12 +16,12 @@ import numpy as np
 import pytest
 
 from fesrun.errors import DeadlineError, SafetyLimitError
-from fesrun.plans import PlanContext, compile_step
-from fesrun.protocols import load_protocol
+from fesrun.protocol.plans import PlanContext, compile_step
+from fesrun.protocol.schema import load_protocol
 from fesrun.rig import SimRigConfig, StimulationLimits, make_sim_rig
-from fesrun.runner import Runner
-from fesrun.store import SessionStore, open_session
-from fesrun.subjects import find_virtual_subject, load_subject
+from fesrun.engine.runner import Runner
+from fesrun.io.store import SessionStore, open_session
+from fesrun.io.subjects import find_virtual_subject, load_subject
 
 RATE_HZ = 100.0
 DT = 1.0 / RATE_HZ
@@ -367,7 +367,7 @@ def test_ctrl_c_is_answered_even_when_the_process_started_ignoring_it():
     import signal
     import time
 
-    from fesrun.runner import sigterm_as_interrupt
+    from fesrun.engine.runner import sigterm_as_interrupt
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         with sigterm_as_interrupt():

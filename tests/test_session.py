@@ -7,9 +7,9 @@ import hashlib
 import numpy as np
 import pytest
 
-from fesrun.session import prepare_identify, run_identify
-from fesrun.store import open_session
-from fesrun.subjects import find_virtual_subject, load_subject
+from fesrun.experiments.identify import prepare_identify, run_identify
+from fesrun.io.store import open_session
+from fesrun.io.subjects import find_virtual_subject, load_subject
 
 TINY = """\
 name: tiny
@@ -89,7 +89,7 @@ def test_an_existing_subject_file_supplies_what_the_protocol_does_not_identify(t
 
 
 def test_refit_of_a_recorded_session_gives_the_same_subject(tmp_path, tiny_protocol):
-    from fesrun.session import refit_session
+    from fesrun.experiments.identify import refit_session
     outcome = run(tmp_path, tiny_protocol, seed=9)
     again = refit_session(outcome.results_path, tmp_path / "refit")
     assert again.subject.stimulation == outcome.subject.stimulation
@@ -100,7 +100,7 @@ def test_refit_of_a_recorded_session_gives_the_same_subject(tmp_path, tiny_proto
 def test_refit_of_a_stopped_session_uses_its_completed_steps(tmp_path, tiny_protocol, monkeypatch):
     from fesrun.errors import RunAborted
     from fesrun.rig.sim import SimSensors
-    from fesrun.session import refit_session
+    from fesrun.experiments.identify import refit_session
     read, calls = SimSensors.read, {"n": 0}
 
     def failing_read(self):
@@ -120,7 +120,7 @@ def test_refit_of_a_stopped_session_uses_its_completed_steps(tmp_path, tiny_prot
 
 def test_refit_refuses_what_is_not_an_identification_session(tmp_path):
     from fesrun.errors import InputError
-    from fesrun.session import refit_session
+    from fesrun.experiments.identify import refit_session
     bogus = tmp_path / "x.h5"
     bogus.write_bytes(b"not hdf5")
     with pytest.raises(InputError, match="not a readable fesrun session file"):
@@ -170,7 +170,7 @@ def test_parameters_of_another_pulse_train_are_refused_before_anything_runs(tmp_
 
 def test_protocol_check_knows_what_the_subject_file_holds(tmp_path):
     from fesrun.errors import ProtocolFileError
-    from fesrun.session import check_protocol
+    from fesrun.experiments.identify import check_protocol
     protocol = tmp_path / "fatigue.yaml"
     protocol.write_text("name: fatigue only\nsteps:\n  - fatigue: {potentiation_trains: 2, fatigue_s: 30, "
                         "recovery_trains: 3}\n")

@@ -26,13 +26,13 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from fesrun import session as session_mod
+from fesrun.experiments import identify as session_mod
 from fesrun.cli import app
 from fesrun.errors import DeviceError, FitError, InputError, RunAborted
 from fesrun.identify.procedure import Identification
 from fesrun.rig.sim import SimClock, SimPlant, SimSensors, SimStimulator
-from fesrun.session import prepare_identify, run_identify
-from fesrun.store import STALE_REASON, SessionStore, list_sessions, open_session
+from fesrun.experiments.identify import prepare_identify, run_identify
+from fesrun.io.store import STALE_REASON, SessionStore, list_sessions, open_session
 
 HERE = Path(__file__).resolve().parent
 RATE_HZ = 100

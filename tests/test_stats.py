@@ -1,4 +1,4 @@
-"""Tests of fesrun.stats: against scipy, hand-computed cases, and the source's Tables 3.2-3.5."""
+"""Tests of fesrun.analysis.stats: against scipy, hand-computed cases, and the source's Tables 3.2-3.5."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from scipy import stats as st
 
-from fesrun.stats import (
+from fesrun.analysis.stats import (
     EXACT_MAX_N,
     compare_paired,
     paired_t,

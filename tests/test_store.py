@@ -1,4 +1,4 @@
-"""Tests of fesrun.store: round trip, streaming, a writer killed with SIGKILL, stale sessions."""
+"""Tests of fesrun.io.store: round trip, streaming, a writer killed with SIGKILL, stale sessions."""
 
 import os
 import signal
@@ -14,10 +14,10 @@ import h5py
 import numpy as np
 import pytest
 
-from fesrun import store as store_mod
-from fesrun.records import COLUMNS, DERIVED, StepRecord
+from fesrun.io import store as store_mod
+from fesrun.io.records import COLUMNS, DERIVED, StepRecord
 from fesrun.rig.interfaces import Calibration
-from fesrun.store import (STALE_REASON, SessionStore, decode_attr, encode_attr, list_sessions,
+from fesrun.io.store import (STALE_REASON, SessionStore, decode_attr, encode_attr, list_sessions,
                           mark_stale_sessions, open_session)
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -11,9 +11,9 @@ import math
 import numpy as np
 import pytest
 
-from fesrun.protocols import builtin_protocol
-from fesrun.store import open_session
-from fesrun.trial import prepare_trial, run_trial
+from fesrun.protocol.schema import builtin_protocol
+from fesrun.io.store import open_session
+from fesrun.experiments.trial import prepare_trial, run_trial
 
 VIRTUAL = ["P1", "P2", "P3", "SCI1"]
 

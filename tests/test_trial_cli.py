@@ -18,9 +18,9 @@ from typer.testing import CliRunner
 
 from fesrun.cli import app
 from fesrun.models.leg import LegParams, rhs
-from fesrun.protocols import builtin_protocol
+from fesrun.protocol.schema import builtin_protocol
 from fesrun.rig.sim import SimPlant
-from fesrun.subjects import find_virtual_subject, load_subject, save_subject
+from fesrun.io.subjects import find_virtual_subject, load_subject, save_subject
 
 runner = CliRunner()
 
@@ -168,7 +168,7 @@ def test_controller_settings_lists_every_controller():
 
 def test_ctrl_c_mid_trial_stops_stimulation_and_keeps_the_samples(folders, monkeypatch):
     from fesrun.control import pid
-    from fesrun.store import open_session
+    from fesrun.io.store import open_session
     calls = {"n": 0}
     original = pid.PIDController.update
 

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from fesrun.errors import ProtocolFileError
-from fesrun.plans import PlanContext, compile_step
-from fesrun.protocols import builtin_protocol, load_protocol
+from fesrun.protocol.plans import PlanContext, compile_step
+from fesrun.protocol.schema import builtin_protocol, load_protocol
 
 HEAD = """\
 name: t

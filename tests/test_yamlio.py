@@ -1,4 +1,4 @@
-"""YAML with line numbers and the strict schema of fesrun.yamlio.
+"""YAML with line numbers and the strict schema of fesrun.io.yamlio.
 
 Every user-facing file goes through these two functions, so every mistake must come out as
 ``file:line: message`` naming the offending value and what was expected.
@@ -12,7 +12,8 @@ import textwrap
 import pytest
 
 from fesrun.errors import InputFileError, ProtocolFileError, RigConfigError, SubjectFileError
-from fesrun.yamlio import Document, Key, check_mapping, check_value, format_path, load_document
+from fesrun.io.yamlio import Document, check_mapping, check_value, format_path, load_document
+from fesrun.settings import Key
 
 PATH = "some/file.yaml"
 

@@ -52,8 +52,8 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import InputError
-from ..subjects import Subject
-from ..yamlio import Key
+from ..models.subject import Subject
+from ..settings import Key
 from .base import Command, Reference, clip_unit, elapsed_intervals, plausible_angle, plausible_reference
 from .estimators import MuscleEstimator, VelocityFilter
 

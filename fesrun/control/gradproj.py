@@ -204,7 +204,10 @@ def _source_files(functions: Iterable[object]) -> list[str] | None:
         if path is None or not os.path.exists(path):
             return None
         files.add(path)
-        todo += [py.__globals__.get(name) for name in py.__code__.co_names]
+        names = py.__code__.co_names
+        for value in (py.__globals__.get(name) for name in names):
+            # `core.shank_accel` reads the module `core`, then its attribute: follow both
+            todo += [getattr(value, name, None) for name in names] if isinstance(value, ModuleType) else [value]
     return sorted(files)
 
 

@@ -11,8 +11,9 @@ Both take an input-disturbance torque ``tau_d`` (N m, extension positive) in the
 the offset-free NMPC estimates it (:class:`fesrun.control.observer.DisturbanceObserver`) and the
 equilibrium it regulates to includes it.
 
-Parameter vector (float64, see :func:`parameter_vector`): alpha, beta, theta_eq, phi0, d1..d6,
-c0..c3, Ta, T_f, T_r, mu_min, tau_d, mu (the constant fitness of KNEE3).
+Both are the model's one definition (:mod:`fesrun.models.core`, with eq. 4.3's torque-velocity)
+inlined into the solver's loops. Parameter vector (float64, see :func:`parameter_vector`): the
+leg's (:func:`fesrun.models.core.leg_vector`), then tau_d and mu (the constant fitness of KNEE3).
 """
 
 from __future__ import annotations
@@ -24,69 +25,45 @@ import numba as nb
 import numpy as np
 from scipy.linalg import solve_continuous_are
 
-from ..models.knee import KneeParams, passive_torque, torque_length
-from ..subjects import Subject
+from ..models import core
+from ..models.core import TA, N_LEG
+from ..models.knee import KneeParams
+from ..models.subject import Subject
 from .gradproj import OcpModel
 
-# indices into the parameter vector
-(ALPHA, BETA, THETA_EQ, PHI0, D1, D2, D3, D4, D5, D6, C0, C1, C2, C3, TA, TF, TR, MU_MIN, TAU_D,
- MU_CONST) = range(20)
-N_PARAMS = 20
+# the leg's parameter vector (fesrun.models.core), then the two entries only the prediction models have
+TAU_D, MU_CONST = N_LEG, N_LEG + 1
+N_PARAMS = N_LEG + 2
 HALF_PI = 0.5 * math.pi
 
 
 def parameter_vector(subject: Subject, tau_d_Nm: float = 0.0, fitness: float = 1.0) -> np.ndarray:
-    """Return the prediction models' parameter vector for a subject file's fitted parameters."""
-    k, f = subject.knee, subject.fatigue
-    p = np.zeros(N_PARAMS)
-    p[ALPHA:C3 + 1] = [k.alpha, k.beta, k.theta_eq, k.phi0, k.d1, k.d2, k.d3, k.d4, k.d5, k.d6,
-                       k.c0, k.c1, k.c2, k.c3]
-    p[TA] = subject.Ta
-    if f is not None:
-        p[TF], p[TR], p[MU_MIN] = f.T_f, f.T_r, f.mu_min
-    else:                              # no fatigue model: the fitness never moves
-        p[TF], p[TR], p[MU_MIN] = math.inf, math.inf, 1.0
-    p[TAU_D] = tau_d_Nm
-    p[MU_CONST] = fitness
-    return p
+    """Return the prediction models' parameter vector for a subject file's fitted parameters.
 
-
-@nb.njit(inline="always")
-def _accel_terms(theta, theta_dot, a, mu, p):
-    """Return (theta_ddot, psi_l, psi_v, dpsi_l/dphi, passive stiffness) of eq. 4.6 with eq. 4.3."""
-    phi = HALF_PI - theta - p[THETA_EQ]
-    phi_dot = -theta_dot
-    e4 = p[D3] * math.exp(p[D4] * phi)
-    e6 = p[D5] * math.exp(p[D6] * phi)
-    tau_p = p[D1] * (phi - p[PHI0]) + p[D2] * phi_dot + e4 - e6
-    psi_l = (p[C2] * phi + p[C1]) * phi + p[C0]
-    psi_v = 1.0 + p[C3] * phi_dot
-    acc = -p[BETA] * math.sin(theta + p[THETA_EQ]) + p[ALPHA] * (tau_p + psi_l * psi_v * a * mu + p[TAU_D])
-    stiffness = p[D1] + p[D4] * e4 - p[D6] * e6
-    return acc, psi_l, psi_v, 2.0 * p[C2] * phi + p[C1], stiffness
+    The leg's vector (:func:`fesrun.models.core.leg_vector`; the fitness never moves without a
+    fatigue model), the input-disturbance torque ``tau_d_Nm`` and KNEE3's constant fitness.
+    """
+    return np.concatenate((core.leg_vector(subject.knee, subject.Ta, subject.fatigue), (tau_d_Nm, fitness)))
 
 
 @nb.njit(inline="always")
 def knee3_f(x, u, p, dx):
     """Eq. 4.6: [theta_dot, theta_ddot, (u - a)/Ta] with the fitness held at p[MU_CONST]."""
-    acc, _, _, _, _ = _accel_terms(x[0], x[1], x[2], p[MU_CONST], p)
     dx[0] = x[1]
-    dx[1] = acc
+    dx[1] = core.shank_accel(x[0], x[1], x[2], p[MU_CONST], p[TAU_D], p, True)
     dx[2] = (u[0] - x[2]) / p[TA]
 
 
 @nb.njit(inline="always")
 def knee3_jac(x, u, p, A, B):
     """Eq. 4.13-4.16 at any point (A[1, :] written as derivatives in theta: dphi/dtheta = -1)."""
-    mu = p[MU_CONST]
-    _, psi_l, psi_v, dpsi_l, stiffness = _accel_terms(x[0], x[1], x[2], mu, p)
-    alpha = p[ALPHA]
+    d_theta, d_theta_dot, d_a, _ = core.shank_accel_partials(x[0], x[1], x[2], p[MU_CONST], p, True)
     A[0, 0] = 0.0
     A[0, 1] = 1.0
     A[0, 2] = 0.0
-    A[1, 0] = -p[BETA] * math.cos(x[0] + p[THETA_EQ]) - alpha * (stiffness + dpsi_l * psi_v * x[2] * mu)
-    A[1, 1] = -alpha * (p[D2] + psi_l * p[C3] * x[2] * mu)
-    A[1, 2] = alpha * psi_l * psi_v * mu
+    A[1, 0] = d_theta
+    A[1, 1] = d_theta_dot
+    A[1, 2] = d_a
     A[2, 0] = 0.0
     A[2, 1] = 0.0
     A[2, 2] = -1.0 / p[TA]
@@ -98,31 +75,23 @@ def knee3_jac(x, u, p, A, B):
 @nb.njit(inline="always")
 def knee4_f(x, u, p, dx):
     """Eq. 4.6 with the fitness state of eq. 3.6: [theta_dot, theta_ddot, a_dot, mu_dot]."""
-    acc, _, _, _, _ = _accel_terms(x[0], x[1], x[2], x[3], p)
     dx[0] = x[1]
-    dx[1] = acc
+    dx[1] = core.shank_accel(x[0], x[1], x[2], x[3], p[TAU_D], p, True)
     dx[2] = (u[0] - x[2]) / p[TA]
-    dx[3] = (p[MU_MIN] - x[3]) * x[2] / p[TF] + (1.0 - x[3]) * (1.0 - x[2]) / p[TR]
+    dx[3] = core.fatigue_rate(x[2], x[3], p)
 
 
 @nb.njit(inline="always")
 def knee4_jac(x, u, p, A, B):
     """Jacobians of :func:`knee4_f` (eq. 6.12's structure for the FES-only knee)."""
-    mu = x[3]
-    _, psi_l, psi_v, dpsi_l, stiffness = _accel_terms(x[0], x[1], x[2], mu, p)
-    alpha = p[ALPHA]
     for i in range(4):
         for j in range(4):
             A[i, j] = 0.0
         B[i, 0] = 0.0
     A[0, 1] = 1.0
-    A[1, 0] = -p[BETA] * math.cos(x[0] + p[THETA_EQ]) - alpha * (stiffness + dpsi_l * psi_v * x[2] * mu)
-    A[1, 1] = -alpha * (p[D2] + psi_l * p[C3] * x[2] * mu)
-    A[1, 2] = alpha * psi_l * psi_v * mu
-    A[1, 3] = alpha * psi_l * psi_v * x[2]
+    A[1, 0], A[1, 1], A[1, 2], A[1, 3] = core.shank_accel_partials(x[0], x[1], x[2], x[3], p, True)
     A[2, 2] = -1.0 / p[TA]
-    A[3, 2] = (p[MU_MIN] - mu) / p[TF] - (1.0 - mu) / p[TR]
-    A[3, 3] = -x[2] / p[TF] - (1.0 - x[2]) / p[TR]
+    A[3, 2], A[3, 3] = core.fatigue_partials(x[2], x[3], p)
     B[2, 0] = 1.0 / p[TA]
 
 
@@ -167,14 +136,14 @@ class Equilibrium:
 def equilibrium(knee: KneeParams, theta_rad: float, fitness: float = 1.0, tau_d_Nm: float = 0.0) -> Equilibrium:
     r"""Solve :math:`f(x_{des}, u_{des}) = 0` for a set point (section 4.2.2).
 
-    At rest (:math:`\dot\theta = 0`) the activation enters eq. 4.6 linearly:
-    :math:`a = (\beta/\alpha \sin(\theta + \theta_{eq}) - \tau_p(\phi, 0) - \tau_d) / (\psi_l(\phi)\,\mu)`.
+    At rest (:math:`\dot\theta = 0`) the activation enters eq. 4.6 linearly
+    (:func:`fesrun.models.core.static_activation`); where the muscle gives no torque it is ``inf``.
     """
     phi = HALF_PI - theta_rad - knee.theta_eq
-    gravity = knee.beta / knee.alpha * math.sin(theta_rad + knee.theta_eq)
-    active = float(torque_length(phi, knee)) * fitness
-    needed = gravity - float(passive_torque(phi, 0.0, knee)) - tau_d_Nm
-    required = needed / active if active > 0 else math.inf
+    v = knee.vector
+    required = float(core.static_activation(phi, fitness, tau_d_Nm, v))
+    if not core.torque_length(phi, v) * fitness > 0.0:
+        required = math.inf
     a = min(max(required, 0.0), 1.0)
     return Equilibrium(theta_rad, a, a, required)
 

@@ -32,8 +32,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..models.knee import KneeParams
-from ..subjects import Subject
-from ..yamlio import Key
+from ..models.subject import Subject
+from ..settings import Key
 from .base import Command, Reference, clip_unit, plausible_angle, plausible_reference
 from .estimators import MuscleEstimator, VelocityFilter
 from .gradproj import ADAPTIVE, EXPLICIT, GradientProjectionSolver, SolverOptions

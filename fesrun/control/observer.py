@@ -21,6 +21,7 @@ import math
 
 import numpy as np
 
+from ..models import core
 from ..models.knee import KneeParams
 
 
@@ -60,6 +61,7 @@ class DisturbanceObserver:
         self.dt_s = dt_s
         self.bandwidth_rad_s = bandwidth_rad_s
         self.gains = observer_gains(dt_s, knee.alpha, bandwidth_rad_s)
+        self._p = knee.vector
         self.theta = 0.0
         self.velocity = 0.0
         self.disturbance_Nm = 0.0
@@ -72,26 +74,20 @@ class DisturbanceObserver:
         self._a, self._mu = activation, fitness
 
     def _accel(self, theta: float, theta_dot: float, a: float, mu: float) -> float:
-        k = self.knee
-        phi = 0.5 * math.pi - theta - k.theta_eq
-        phi_dot = -theta_dot
-        tau_p = (k.d1 * (phi - k.phi0) + k.d2 * phi_dot + k.d3 * math.exp(k.d4 * phi)
-                 - k.d5 * math.exp(k.d6 * phi))
-        psi_l = (k.c2 * phi + k.c1) * phi + k.c0
-        active = psi_l * (1.0 + k.c3 * phi_dot) * a * mu
-        return -k.beta * math.sin(theta + k.theta_eq) + k.alpha * (tau_p + active + self.disturbance_Nm)
+        """The model's acceleration (eq. 4.6, eq. 4.3's torque-velocity) with the estimated disturbance."""
+        return core.shank_accel(theta, theta_dot, a, mu, self.disturbance_Nm, self._p, True)
 
     def update(self, theta_rad: float, activation: float, fitness: float) -> tuple[float, float]:
         """Predict over the last interval (Heun), correct with the measured angle; return (velocity, tau_d)."""
         h = self.dt_s
         a0, a1 = self._a, activation          # activation at the start and end of the interval
         th, thd = self.theta, self.velocity
-        try:
-            acc0 = self._accel(th, thd, a0, self._mu)
-            th_p, thd_p = th + h * thd, thd + h * acc0
-            acc1 = self._accel(th_p, thd_p, a1, fitness)
-        except (OverflowError, ValueError):  # the estimate left the model's range (a glitch): start again
-            self.reset(theta_rad, activation, fitness)
+        acc0 = self._accel(th, thd, a0, self._mu)
+        th_p, thd_p = th + h * thd, thd + h * acc0
+        acc1 = self._accel(th_p, thd_p, a1, fitness)
+        if not (math.isfinite(acc1) and math.isfinite(theta_rad)):
+            # the estimate left the model's range, or the reading is no number (a glitch): start again
+            self.reset(theta_rad if math.isfinite(theta_rad) else th, activation, fitness)
             return self.velocity, self.disturbance_Nm
         th_pred = th + 0.5 * h * (thd + thd_p)
         thd_pred = thd + 0.5 * h * (acc0 + acc1)

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from importlib import import_module
 from typing import Callable
 
-from ..yamlio import Key
+from ..settings import Key
 
 
 @dataclass(frozen=True)

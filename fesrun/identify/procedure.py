@@ -24,8 +24,8 @@ import numpy as np
 from ..errors import FitError
 from ..models import FatigueParams, LegParams
 from ..models.knee import rest_angle, static_stimulation_for_angle
-from ..plans import PlanContext
-from ..subjects import Stimulation, Subject
+from ..protocol.plans import PlanContext
+from ..models.subject import Stimulation, Subject
 from .fatigue import fit_fatigue_ode, fit_fatigue_split
 from .isometric import contractions, fit_activation, fit_torque_length
 from .joint import SHARED, IsometricRecord, activation_and_fitness, fit_isometric_joint

@@ -29,13 +29,12 @@ def knee_angle_response(leg: LegParams, t_s, u, phi0_rad: float, phi_dot0_rad_s:
     """
     theta_eq = leg.knee.theta_eq
     x0 = (shank_angle(phi0_rad, theta_eq), -phi_dot0_rad_s, a0, mu0)
-    try:
-        states = simulate(leg, t_s, u, x0, max_step_s=max_step_s)
-    except (OverflowError, ValueError):
+    phi = anatomical_angle(simulate(leg, t_s, u, x0, max_step_s=max_step_s)[:, 0], theta_eq)
+    if not np.all(np.isfinite(phi)):
         # a trial parameter set the optimiser probes can make the leg diverge: an infinite
         # error tells it to step back
-        return np.full(np.asarray(t_s).size, np.inf)
-    return anatomical_angle(states[:, 0], theta_eq)
+        return np.full(phi.size, np.inf)
+    return phi
 
 
 def knee_from_groups(passive: dict, alpha: float, d2: float, torque_length: dict | None = None,

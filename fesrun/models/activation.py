@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import core
 from .knee import ArrayLike
 from .recurrence import solve_linear_recurrence
 
@@ -27,9 +28,7 @@ def normalized_stimulation(current_mA: ArrayLike, threshold_mA: float, saturatio
     float or ndarray
         ``u`` in [0, 1].
     """
-    u = (np.asarray(current_mA, dtype=float) - threshold_mA) / (saturation_mA - threshold_mA)
-    u = np.clip(u, 0.0, 1.0)
-    return float(u) if u.ndim == 0 else u
+    return core.normalized_stimulation(_number_or_array(current_mA), float(threshold_mA), float(saturation_mA))
 
 
 def current_for_stimulation(u: ArrayLike, threshold_mA: float, saturation_mA: float) -> ArrayLike:
@@ -38,9 +37,15 @@ def current_for_stimulation(u: ArrayLike, threshold_mA: float, saturation_mA: fl
     :math:`I = I_t + u (I_s - I_t)` for ``u > 0`` and ``I = 0`` for ``u = 0``: no sub-threshold
     current is ever sent.
     """
-    u = np.clip(np.asarray(u, dtype=float), 0.0, 1.0)
-    current = np.where(u > 0.0, threshold_mA + u * (saturation_mA - threshold_mA), 0.0)
-    return float(current) if current.ndim == 0 else current
+    return core.stimulation_current(_number_or_array(u), float(threshold_mA), float(saturation_mA))
+
+
+def _number_or_array(value) -> ArrayLike:
+    """A float as a float, anything else as a float array (what the compiled functions take)."""
+    if isinstance(value, float):
+        return value
+    value = np.asarray(value, dtype=float)
+    return float(value) if value.ndim == 0 else value
 
 
 def activation_rate(u: ArrayLike, a: ArrayLike, Ta: float) -> ArrayLike:

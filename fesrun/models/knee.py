@@ -20,28 +20,23 @@ with damping), hence it pushes ``theta`` up: ``+tau_p`` in the theta direction. 
 eq. 2.1, 5.1, 6.1 and 6.7 print other signs. With Table 2.1's participant 1 the relaxed shank then
 rests near ``theta = -18.5 deg`` (``phi = 84.7 deg``), as ERRATA "Passive rest angle" says.
 
-Every function takes floats or numpy arrays. The ``ops`` argument picks the maths module:
-:data:`NUMPY` (default, vectorised) or :data:`SCALAR` (Python's ``math``, ~10x faster on floats).
-These functions are the reference; the simulator's inner loop uses fast copies of the same
-equations (:func:`fesrun.models.leg.scalar_rhs`, ``rk4_step_muscle``), which the tests hold equal
-to them.
+Every function takes floats or numpy arrays alike. Each calls the model's one compiled definition
+in :mod:`fesrun.models.core` with the parameters' vector (:attr:`KneeParams.vector`); the
+simulator, the fits' forward model and the NMPC use that definition too.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields, replace
-from types import SimpleNamespace
+from functools import cached_property
 
 import numpy as np
 
+from . import core
+
 HALF_PI = 0.5 * math.pi
 ArrayLike = float | np.ndarray    # a value or an array of values
-
-NUMPY = SimpleNamespace(sin=np.sin, cos=np.cos, exp=np.exp, maximum=np.maximum, minimum=np.minimum,
-                        where=np.where)
-SCALAR = SimpleNamespace(sin=math.sin, cos=math.cos, exp=math.exp, maximum=max, minimum=min,
-                         where=lambda cond, a, b: a if cond else b)
 
 
 @dataclass(frozen=True)
@@ -91,6 +86,11 @@ class KneeParams:
     c3: float
     c4: float | None = None
 
+    @cached_property
+    def vector(self) -> np.ndarray:
+        """The parameters as :mod:`fesrun.models.core` takes them (computed once; do not modify)."""
+        return core.leg_vector(self)
+
     @property
     def mgl(self) -> float:
         """Gravity moment amplitude :math:`m g l_c` in N m (``beta / alpha``)."""
@@ -112,7 +112,7 @@ def shank_angle(phi: ArrayLike, theta_eq: float) -> ArrayLike:
     return HALF_PI - phi - theta_eq
 
 
-def passive_torque(phi: ArrayLike, phi_dot: ArrayLike, p: KneeParams, ops=NUMPY) -> ArrayLike:
+def passive_torque(phi: ArrayLike, phi_dot: ArrayLike, p: KneeParams) -> ArrayLike:
     r"""Return the passive knee torque of eq. 2.2 in N m.
 
     .. math:: \tau_p = d_1(\phi - \phi_0) + d_2\dot\phi + d_3 e^{d_4\phi} - d_5 e^{d_6\phi}
@@ -125,34 +125,31 @@ def passive_torque(phi: ArrayLike, phi_dot: ArrayLike, p: KneeParams, ops=NUMPY)
         Its rate in rad/s.
     p : KneeParams
         ``d1..d6`` and ``phi0``.
-    ops : namespace
-        :data:`NUMPY` or :data:`SCALAR`.
 
     Returns
     -------
     float or ndarray
         Torque in N m resisting an increase of ``phi`` (i.e. acting towards extension when positive).
     """
-    return (p.d1 * (phi - p.phi0) + p.d2 * phi_dot
-            + p.d3 * ops.exp(p.d4 * phi) - p.d5 * ops.exp(p.d6 * phi))
+    return core.passive_torque(phi, phi_dot, p.vector)
 
 
-def passive_stiffness(phi: ArrayLike, p: KneeParams, ops=NUMPY) -> ArrayLike:
+def passive_stiffness(phi: ArrayLike, p: KneeParams) -> ArrayLike:
     r"""Return :math:`\partial\tau_p/\partial\phi` of eq. 2.2 in N m/rad."""
-    return p.d1 + p.d3 * p.d4 * ops.exp(p.d4 * phi) - p.d5 * p.d6 * ops.exp(p.d6 * phi)
+    return core.passive_stiffness(phi, p.vector)
 
 
 def torque_length(phi: ArrayLike, p: KneeParams) -> ArrayLike:
     r"""Return the torque-length relationship of eq. 2.4, :math:`c_2\phi^2 + c_1\phi + c_0`, in N m."""
-    return (p.c2 * phi + p.c1) * phi + p.c0
+    return core.torque_length(phi, p.vector)
 
 
 def torque_length_slope(phi: ArrayLike, p: KneeParams) -> ArrayLike:
     r"""Return :math:`d\psi_l/d\phi = 2c_2\phi + c_1` in N m/rad."""
-    return 2.0 * p.c2 * phi + p.c1
+    return core.torque_length_slope(phi, p.vector)
 
 
-def torque_velocity(phi_dot: ArrayLike, p: KneeParams, ops=NUMPY) -> ArrayLike:
+def torque_velocity(phi_dot: ArrayLike, p: KneeParams) -> ArrayLike:
     r"""Return the torque-velocity factor of eq. 2.5 (ERRATA: a function of :math:`\dot\phi`).
 
     .. math:: \psi_v = \min(\max(0,\ 1 + c_3\dot\phi),\ c_4)
@@ -160,36 +157,31 @@ def torque_velocity(phi_dot: ArrayLike, p: KneeParams, ops=NUMPY) -> ArrayLike:
     ``phi_dot`` in rad/s; positive (flexion) lengthens the quadriceps and raises the factor.
     Without ``c4`` the upper branch is unbounded, as in eq. 4.3.
     """
-    psi = ops.maximum(0.0, 1.0 + p.c3 * phi_dot)
-    if p.c4 is not None:
-        psi = ops.minimum(psi, p.c4)
-    return psi
+    return core.torque_velocity(phi_dot, p.vector)
 
 
-def torque_velocity_slope(phi_dot: ArrayLike, p: KneeParams, ops=NUMPY) -> ArrayLike:
+def torque_velocity_slope(phi_dot: ArrayLike, p: KneeParams) -> ArrayLike:
     r"""Return :math:`d\psi_v/d\dot\phi` of eq. 2.5 in s/rad (0 on the clipped branches)."""
-    lin = 1.0 + p.c3 * phi_dot
-    inside = (lin > 0.0) if p.c4 is None else ((lin > 0.0) & (lin < p.c4))
-    return ops.where(inside, p.c3, 0.0)
+    return core.torque_velocity_slope(phi_dot, p.vector)
 
 
-def active_torque(phi: ArrayLike, phi_dot: ArrayLike, activation: ArrayLike, fitness: ArrayLike, p: KneeParams,
-                  ops=NUMPY) -> ArrayLike:
+def active_torque(phi: ArrayLike, phi_dot: ArrayLike, activation: ArrayLike, fitness: ArrayLike,
+                  p: KneeParams) -> ArrayLike:
     r"""Return the quadriceps torque of eq. 2.3 with fatigue, :math:`\psi_l\psi_v a \mu`, in N m.
 
     ``activation`` and ``fitness`` (the fatigue state :math:`\mu` of eq. 3.6) are in [0, 1].
     The fatigue factor multiplies the active torque as in eq. 3.2 and eq. 6.3.
     """
-    return torque_length(phi, p) * torque_velocity(phi_dot, p, ops) * activation * fitness
+    return core.active_torque(phi, phi_dot, activation, fitness, p.vector)
 
 
-def gravity_torque(phi: ArrayLike, p: KneeParams, ops=NUMPY) -> ArrayLike:
+def gravity_torque(phi: ArrayLike, p: KneeParams) -> ArrayLike:
     r"""Return gravity's torque on the shank in the theta direction, :math:`-m g l_c\cos\phi`, in N m."""
-    return -p.mgl * ops.cos(phi)
+    return core.gravity_torque(phi, p.vector)
 
 
 def load_cell_torque(phi: ArrayLike, phi_dot: ArrayLike, activation: ArrayLike, fitness: ArrayLike, p: KneeParams,
-                     phi_ddot: ArrayLike = 0.0, ops=NUMPY) -> ArrayLike:
+                     phi_ddot: ArrayLike = 0.0) -> ArrayLike:
     r"""Return the torque the shank exerts on a fixture that holds it, in N m, extension positive.
 
     .. math:: \tau_{cell} = \tau_a + \tau_p - m g l_c\cos\phi + J\ddot\phi
@@ -197,18 +189,19 @@ def load_cell_torque(phi: ArrayLike, phi_dot: ArrayLike, activation: ArrayLike, 
     The fixture imposes ``phi(t)``; the load cell carries whatever the shank's own torques do not
     spend on accelerating it (``J phi_ddot`` in the phi direction is ``-J theta_ddot``).
     """
-    return (active_torque(phi, phi_dot, activation, fitness, p, ops) + passive_torque(phi, phi_dot, p, ops)
-            + gravity_torque(phi, p, ops) + phi_ddot / p.alpha)
+    v = p.vector
+    return (core.active_torque(phi, phi_dot, activation, fitness, v) + core.passive_torque(phi, phi_dot, v)
+            + core.gravity_torque(phi, v) + phi_ddot / p.alpha)
 
 
-def relaxed_torque(phi: ArrayLike, p: KneeParams, ops=NUMPY) -> ArrayLike:
+def relaxed_torque(phi: ArrayLike, p: KneeParams) -> ArrayLike:
     r"""Return the torque the relaxed, still leg exerts at ``phi`` (rad), extension positive, in N m.
 
     .. math:: \tau_p(\phi, 0) - m g l_c\cos\phi
 
     What Test 2's holds measure, and the only static torque any test of the source sees.
     """
-    return passive_torque(phi, 0.0, p, ops) + gravity_torque(phi, p, ops)
+    return core.passive_torque(phi, 0.0, p.vector) + core.gravity_torque(phi, p.vector)
 
 
 def rest_angle(p: KneeParams, lo_rad: float = -0.3, hi_rad: float = 2.6) -> float | None:
@@ -224,7 +217,7 @@ def rest_angle(p: KneeParams, lo_rad: float = -0.3, hi_rad: float = 2.6) -> floa
     a, b = float(grid[crossing[0]]), float(grid[crossing[0] + 1])
     for _ in range(60):
         mid = 0.5 * (a + b)
-        if relaxed_torque(mid, p, SCALAR) < 0.0:
+        if relaxed_torque(mid, p) < 0.0:
             a = mid
         else:
             b = mid

@@ -6,7 +6,8 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from ..errors import RigConfigError
-from ..yamlio import Key, check_mapping, load_document
+from ..io.yamlio import check_mapping, load_document
+from ..settings import Key
 
 
 @dataclass(frozen=True)

@@ -13,13 +13,12 @@ import time
 
 import numpy as np
 
-from ..errors import DeviceError
-from ..models import LegParams, normalized_stimulation, shank_angle
 from dataclasses import replace
 
-from ..models.knee import SCALAR, anatomical_angle, load_cell_torque, rest_angle, with_added_mass
-from ..models.leg import rk4_step, rk4_step_muscle, scalar_rhs
-from ..subjects import Subject
+from ..errors import DeviceError
+from ..models import LegParams, core, normalized_stimulation, shank_angle
+from ..models.knee import anatomical_angle, load_cell_torque, rest_angle, with_added_mass
+from ..models.subject import Subject
 from .config import SimRigConfig
 from .interfaces import Calibration, Reading, Rig
 from .safety import SafeStimulator, StimulationLimits
@@ -41,7 +40,6 @@ class SimPlant:
     def __init__(self, subject: Subject, substep_s: float = 1e-3, fixture_speed_rad_s: float = math.radians(90)):
         self.subject = subject
         self.params: LegParams = subject.leg_params()    # what moves (the shank, plus any added mass)
-        self._rhs = scalar_rhs(self.params)
         self.knee = self.params.knee                      # the leg alone: sensors and rest angle
         self.threshold_mA = subject.stimulation.threshold_mA
         self.saturation_mA = subject.stimulation.saturation_mA
@@ -55,19 +53,24 @@ class SimPlant:
         self.added_mass_kg = 0.0
         self._move = None            # (t0, phi0, phi1, duration) of the arm's current move
         self._arm_state = (0.0, 0.0, 0.0)
-        self.x = (shank_angle(self.rest_angle(), self.knee.theta_eq), 0.0, 0.0, 1.0)
+        self._x = np.array([shank_angle(self.rest_angle(), self.knee.theta_eq), 0.0, 0.0, 1.0])
+
+    @property
+    def x(self) -> tuple[float, float, float, float]:
+        """The true state (theta rad, theta_dot rad/s, activation, fitness), a copy."""
+        return tuple(self._x.tolist())
 
     # -- what the sensors see ----------------------------------------------------------------
     def knee_rad(self) -> float:
         """Return the true anatomical knee angle in rad."""
-        return anatomical_angle(self.x[0], self.knee.theta_eq)
+        return anatomical_angle(float(self._x[0]), self.knee.theta_eq)
 
     def cell_torque_Nm(self) -> float:
         """Return the torque the shank exerts on the locked arm (0 when the arm is free)."""
         if not self.locked:
             return 0.0
         phi, phi_dot, phi_ddot = self._arm_state
-        return load_cell_torque(phi, phi_dot, self.x[2], self.x[3], self.knee, phi_ddot, SCALAR)
+        return load_cell_torque(phi, phi_dot, float(self._x[2]), float(self._x[3]), self.knee, phi_ddot)
 
     def rest_angle(self) -> float:
         """Return the anatomical angle in rad where the relaxed, free shank comes to rest."""
@@ -85,7 +88,6 @@ class SimPlant:
         self.added_mass_kg = mass_kg
         moving = with_added_mass(self.subject.knee, mass_kg, lever_m)
         self.params = replace(self.params, knee=moving)
-        self._rhs = scalar_rhs(self.params)
 
     def set_current(self, current_mA: float) -> None:
         """Apply a quadriceps current in mA from now on (eq. 2.7 maps it to ``u``)."""
@@ -121,7 +123,7 @@ class SimPlant:
     def _apply_arm(self, t: float) -> None:
         self._arm_state = self._arm_motion(t)          # (phi, phi_dot, phi_ddot), kept for the load cell
         phi, phi_dot, _ = self._arm_state
-        self.x = (shank_angle(phi, self.knee.theta_eq), -phi_dot, self.x[2], self.x[3])
+        self._x[0], self._x[1] = shank_angle(phi, self.knee.theta_eq), -phi_dot
 
     # -- time ----------------------------------------------------------------------------------
     def advance_to(self, t_s: float) -> None:
@@ -131,24 +133,14 @@ class SimPlant:
             return
         m = max(1, math.ceil(span / self.substep_s - 1e-9))
         h = span / m
-        p, u = self.params, self.u
         if self.locked:
-            a, mu = self.x[2], self.x[3]
-            for _ in range(m):
-                a, mu = rk4_step_muscle(a, mu, u, h, p)
+            core.rk4_muscle(self._x, self.u, h, m, self.params.vector)
             self.t = t_s
-            self.x = (self.x[0], self.x[1], a, mu)
             self._apply_arm(t_s)
         else:
-            x, f = self.x, self._rhs
-            try:
-                ext = self.tau_ext_Nm
-                for _ in range(m):
-                    x = rk4_step(f, x, u, h, ext)
-            except (OverflowError, ValueError) as exc:
-                raise DeviceError(f"the simulated leg diverged at t = {self.t:.3f} s ({exc}): the plant's "
-                                  f"parameters don't give a stable leg here") from None
-            self.x = x
+            if not core.rk4_free(self._x, self.u, self.tau_ext_Nm, h, m, self.params.vector):
+                raise DeviceError(f"the simulated leg diverged at t = {self.t:.3f} s: the plant's parameters "
+                                  f"don't give a stable leg here")
             self.t = t_s
 
 

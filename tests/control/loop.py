@@ -19,7 +19,8 @@ from fesrun.control.base import Controller, Reference
 from fesrun.models import FatigueParams, current_for_stimulation
 from fesrun.models.knee import rest_angle, shank_angle
 from fesrun.rig.sim import SimPlant
-from fesrun.subjects import Subject, find_virtual_subject, load_subject
+from fesrun.io.subjects import find_virtual_subject, load_subject
+from fesrun.models.subject import Subject
 
 COUNTS_PER_REV = 4096
 KNEE_SCALED = ("alpha", "beta", "d1", "d2", "d3", "d5", "c0", "c1", "c2", "c3")

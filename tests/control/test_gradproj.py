@@ -23,9 +23,10 @@ from scipy.optimize import minimize
 
 from fesrun.control import gradproj
 from fesrun.control.gradproj import ADAPTIVE, EXPLICIT, GradientProjectionSolver, OcpModel, SolverOptions
+from fesrun.models import core
 from fesrun.control.knee_ocp import (KNEE3, KNEE4, closed_loop_poles, equilibrium, jacobians_at,
                                      parameter_vector, terminal_weight)
-from fesrun.subjects import load_subject
+from fesrun.io.subjects import load_subject
 
 ROOT = Path(__file__).resolve().parents[2]
 P1 = load_subject(ROOT / "subjects" / "virtual" / "P1.yaml")
@@ -315,7 +316,8 @@ def test_bad_box_and_weights_raise_value_error():
 
 def test_kernel_copies_are_named_by_every_source_they_inline():
     files = gradproj._source_files((KNEE3.f, KNEE3.jac))
-    assert files == [str(Path(KNEE3.f.py_func.__code__.co_filename))]    # knee_ocp.py: f, jac and _accel_terms
+    # knee_ocp.py (f, jac) and the model's one definition they inline, fesrun/models/core.py
+    assert files == sorted([str(Path(KNEE3.f.py_func.__code__.co_filename)), str(Path(core.__file__))])
     assert gradproj._source_files((HYBRID.f, HYBRID.jac)) == [str(Path(__file__))]
 
 

@@ -10,7 +10,7 @@ from fesrun.identify import fit_activation, fit_fatigue_ode, fit_passive, fit_re
 from fesrun.identify.isometric import Contraction
 from fesrun.models.knee import gravity_torque, passive_torque
 from fesrun.models import FatigueParams, activation_response, fitness_response, normalized_stimulation
-from fesrun.subjects import find_virtual_subject, load_subject
+from fesrun.io.subjects import find_virtual_subject, load_subject
 
 
 @pytest.mark.parametrize("threshold, saturation", [(23.2, 76.8), (26.0, 79.0), (39.0, 80.0), (30.0, 70.0),

@@ -16,10 +16,11 @@ import pytest
 
 from fesrun.models import FatigueParams
 from fesrun.models.knee import torque_length
-from fesrun.protocols import builtin_protocol
-from fesrun.session import prepare_identify, run_identify
-from fesrun.subjects import Stimulation, find_virtual_subject, load_subject, save_subject
-from fesrun.validation import compare
+from fesrun.protocol.schema import builtin_protocol
+from fesrun.experiments.identify import prepare_identify, run_identify
+from fesrun.io.subjects import find_virtual_subject, load_subject, save_subject
+from fesrun.models.subject import Stimulation
+from fesrun.analysis.plant_comparison import compare
 
 VIRTUAL = ["P1", "P2", "P3", "SCI1"]
 

@@ -15,7 +15,7 @@ from scipy.integrate import solve_ivp
 
 from fesrun.models import (FatigueParams, activation_response, current_for_stimulation, fatigue_rate,
                            fitness_response, normalized_stimulation)
-from fesrun.subjects import find_virtual_subject, load_subject
+from fesrun.io.subjects import find_virtual_subject, load_subject
 
 PARTICIPANTS = ["P1", "P2", "P3", "SCI1"]
 

@@ -20,7 +20,7 @@ from scipy.optimize import brentq
 
 from fesrun.models import LegParams, anatomical_angle, shank_angle, simulate
 from fesrun.models import knee as K
-from fesrun.subjects import find_virtual_subject, load_subject
+from fesrun.io.subjects import find_virtual_subject, load_subject
 
 PARTICIPANTS = ["P1", "P2", "P3", "SCI1"]
 
@@ -84,8 +84,8 @@ def test_passive_torque_matches_eq_2_2(name):
     phi_dot = rng.uniform(-5.0, 5.0, 200)
     expected = np.array([tau_p_ref(a, b, k) for a, b in zip(phi, phi_dot)])
     np.testing.assert_allclose(K.passive_torque(phi, phi_dot, k), expected, rtol=1e-12, atol=1e-12)
-    # the scalar (math) path gives the same numbers
-    scalar = [K.passive_torque(float(a), float(b), k, ops=K.SCALAR) for a, b in zip(phi, phi_dot)]
+    # floats one at a time (the compiled scalar path the simulator's inner loop uses) give the same numbers
+    scalar = [K.passive_torque(float(a), float(b), k) for a, b in zip(phi, phi_dot)]
     np.testing.assert_allclose(scalar, expected, rtol=1e-12, atol=1e-12)
 
 
@@ -135,7 +135,7 @@ def test_torque_velocity_clip_and_cap(name, c4):
     phi_dot = np.concatenate([np.linspace(2.0 * v0, -2.0 * v0, 81), [v0 - 1.0, 0.0, 10.0 / k.c3]])
     expected = [psi_v_ref(v, k) for v in phi_dot]
     np.testing.assert_allclose(K.torque_velocity(phi_dot, k), expected, rtol=1e-13, atol=1e-13)
-    scalar = [K.torque_velocity(float(v), k, ops=K.SCALAR) for v in phi_dot]
+    scalar = [K.torque_velocity(float(v), k) for v in phi_dot]
     np.testing.assert_allclose(scalar, expected, rtol=1e-13, atol=1e-13)
     # the clip at 0: fast shortening gives no torque, never a negative one
     assert K.torque_velocity(v0 - 1.0, k) == 0.0

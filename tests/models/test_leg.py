@@ -15,7 +15,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from fesrun.models import LegParams, jacobians, rhs, simulate
-from fesrun.subjects import find_virtual_subject, load_subject
+from fesrun.io.subjects import find_virtual_subject, load_subject
 
 PARTICIPANTS = ["P1", "P2", "P3", "SCI1"]
 

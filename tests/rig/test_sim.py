@@ -18,7 +18,7 @@ from scipy.optimize import brentq
 from fesrun.errors import InputError, SafetyLimitError
 from fesrun.models import simulate
 from fesrun.rig import SimRigConfig, StimulationLimits, make_sim_rig
-from fesrun.subjects import find_virtual_subject, load_subject
+from fesrun.io.subjects import find_virtual_subject, load_subject
 
 PARTICIPANTS = ["P1", "P2", "P3", "SCI1"]
 LIMITS = StimulationLimits(max_mA=80.0, slew_mA_per_s=2000.0)

@@ -14,20 +14,21 @@ from pathlib import Path
 
 import numpy as np
 
-from .control.registry import CONTROLLERS
-from .errors import DeviceError, InputError, ProtocolFileError, SubjectFileError
-from .metrics import (contraction_torque, normalized_torque_time_integral, peak_torque, solve_time_stats,
+from ..control.registry import CONTROLLERS
+from ..errors import DeviceError, InputError, ProtocolFileError, SubjectFileError
+from ..analysis.metrics import (contraction_torque, normalized_torque_time_integral, peak_torque, solve_time_stats,
                       tracking_metrics)
-from .models.knee import with_added_mass
-from .plans import PlanContext, compile_step
-from .protocols import Protocol, builtin_protocol, load_protocol
-from .records import StepRecord
-from .rig import SimRigConfig, StimulationLimits, check_rig, load_rig_config, make_sim_rig
-from .runner import ControlLink, ProgressFn, Runner
-from .session import check_folders, check_seed, check_subject_id, guarded_run, run_attrs, run_limits
-from .store import SessionStore
-from .subjects import Subject, find_virtual_subject, load_subject, subject_text
-from .yamlio import Document, check_mapping, check_value, load_document
+from ..models.knee import with_added_mass
+from ..protocol.plans import PlanContext, compile_step
+from ..protocol.schema import Protocol, builtin_protocol, load_protocol
+from ..io.records import StepRecord
+from ..rig import SimRigConfig, StimulationLimits, check_rig, load_rig_config, make_sim_rig
+from ..engine.runner import ControlLink, ProgressFn, Runner
+from .identify import check_folders, check_seed, check_subject_id, guarded_run, run_attrs, run_limits
+from ..io.store import SessionStore
+from ..io.subjects import find_virtual_subject, load_subject, subject_text
+from ..models.subject import Subject
+from ..io.yamlio import Document, check_mapping, check_value, load_document
 
 DEFAULT_PROTOCOL = "regulation-40"
 
@@ -311,12 +312,12 @@ def describe_controller(controller: str, subject_id: str, at_deg: float = 40.0, 
     out: dict = {"controller": controller, "subject": subject.id, "subject_file": str(subject_path),
                  "settings": settings, "settings_source": source}
     if controller == "nmpc":
-        from .control.nmpc import FATIGUE, linearize
+        from ..control.nmpc import FATIGUE, linearize
         if settings["formulation"] == FATIGUE and subject.fatigue is None:
             raise InputError(f"{subject_path} has no fatigue model; use --set formulation=chapter4")
         lin = linearize(subject, settings, math.radians(at_deg))
         eq = lin.equilibrium
-        from .models import current_for_stimulation
+        from ..models import current_for_stimulation
         s = subject.stimulation
         warnings = []
         if not eq.feasible:

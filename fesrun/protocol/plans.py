@@ -14,9 +14,9 @@ from typing import Callable
 
 import numpy as np
 
-from .errors import InputError
-from .models import current_for_stimulation
-from .protocols import Protocol, Step
+from ..errors import InputError
+from ..models import current_for_stimulation
+from .schema import Protocol, Step
 
 FREE = math.nan
 
@@ -358,7 +358,7 @@ class ProtocolSummary:
 
 def summarize(protocol: Protocol) -> ProtocolSummary:
     """Return the dry-run summary of ``protocol`` (nothing runs)."""
-    from .protocols import STEP_KINDS
+    from .schema import STEP_KINDS
     ctx = PlanContext(protocol.sample_rate_Hz)
     lines, total, peaks, symbolic = [], 0.0, [0.0], set()
     for step in protocol.steps:

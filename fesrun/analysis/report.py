@@ -5,7 +5,7 @@ their ``metrics`` attribute) or from a long-format CSV table (columns ``subject`
 (optional), ``condition`` and one column per metric; lines starting with ``#`` are comments), so
 published or external tables are analysed the same way. Repeated trials of one subject, leg and
 condition are averaged before the paired test, as the source averaged its five trials per leg
-(section 3.5). The statistics are :mod:`fesrun.stats`'s.
+(section 3.5). The statistics are :mod:`fesrun.analysis.stats`'s.
 """
 
 from __future__ import annotations
@@ -20,8 +20,8 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from .errors import InputError
-from .store import decode_attr, open_session
+from ..errors import InputError
+from ..io.store import decode_attr, open_session
 
 UNIT_KEYS = ("subject", "leg")
 
@@ -207,7 +207,7 @@ def pair(rows: list[MetricRow], conditions: tuple[str, str], metric: str, protoc
 
 
 def compare(table: PairedTable, alpha: float = 0.05, test: str = "auto"):
-    """Run the paired comparison of :mod:`fesrun.stats` on a table; bad data -> :class:`InputError`."""
+    """Run the paired comparison of :mod:`fesrun.analysis.stats` on a table; bad data -> :class:`InputError`."""
     from .stats import compare_paired
     if len(table.units) < 2:
         raise InputError(f"{table.metric}: {len(table.units)} pair(s) of {' and '.join(table.conditions)}; a paired "
@@ -294,7 +294,7 @@ def _matlab_name(name: str) -> str:
 
 
 def _sessions(results_dir: Path, subject_id: str, session: str | None) -> list[Path]:
-    from .store import list_sessions
+    from ..io.store import list_sessions
     if session:
         path = Path(session)
         if not path.is_file():

@@ -20,22 +20,17 @@ from __future__ import annotations
 
 import os
 import tempfile
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from pathlib import Path
 
 import yaml
 
-from .errors import InputError, SubjectFileError
-from .models import FatigueParams, KneeParams, LegParams
-from .yamlio import Document, Key, check_mapping, load_document
+from ..errors import InputError, SubjectFileError
+from ..models import FatigueParams, KneeParams
+from ..models.subject import Stimulation, Subject
+from ..settings import Key
+from .yamlio import Document, check_mapping, load_document
 
-# Unit of every parameter a subject file holds (and of mgl = beta / alpha, fitted by Test 2).
-PARAM_UNITS = {
-    "alpha": "1/(kg m^2)", "beta": "1/s^2", "theta_eq": "rad", "phi0": "rad", "d1": "N m", "d2": "N m s/rad",
-    "d3": "N m", "d4": "1/rad", "d5": "N m", "d6": "1/rad", "c0": "N m", "c1": "N m/rad", "c2": "N m/rad^2",
-    "c3": "s/rad", "c4": "", "mgl": "N m", "Ta": "s", "T_f": "s", "T_r": "s", "mu_min": "",
-    "threshold_mA": "mA", "saturation_mA": "mA",
-}
 _KNEE_HELP = {
     "alpha": "1/J in 1/(kg m^2)", "beta": "m g l_c / J in 1/s^2", "theta_eq": "rad",
     "phi0": "rad", "d1": "N m", "d2": "N m s/rad", "d3": "N m", "d4": "1/rad", "d5": "N m",
@@ -76,51 +71,6 @@ TOP_KEYS = [
     Key("control", "mapping", help="controller settings tuned for this participant, per controller "
                                    "(e.g. {pd: {kp: 1.9, kd: 0.5}}); checked by fesrun trial"),
 ]
-
-
-@dataclass(frozen=True)
-class Stimulation:
-    """Stimulation settings and recruitment limits of one participant (currents in mA)."""
-
-    threshold_mA: float | None = None
-    saturation_mA: float | None = None
-    frequency_Hz: float = 35.0
-    pulse_width_us: float = 400.0
-    max_mA: float = 80.0
-    threshold_rule_mA: float | None = None
-    saturation_rule_mA: float | None = None
-
-
-@dataclass(frozen=True)
-class Subject:
-    """A participant's model: everything a plant or a model-based controller needs.
-
-    Sections not yet identified are ``None`` (a new participant's file may hold only its id and
-    stimulation settings).
-    """
-
-    id: str
-    knee: KneeParams | None = None
-    Ta: float | None = None
-    stimulation: Stimulation = field(default_factory=Stimulation)
-    fatigue: FatigueParams | None = None
-    description: str = ""
-    source: str = ""
-    identification: dict = field(default_factory=dict)
-    control: dict = field(default_factory=dict)
-
-    @property
-    def is_complete(self) -> bool:
-        """True when the subject can be simulated: knee, activation and recruitment are known."""
-        s = self.stimulation
-        return (self.knee is not None and self.Ta is not None
-                and s.threshold_mA is not None and s.saturation_mA is not None)
-
-    def leg_params(self) -> LegParams:
-        """Return the state-equation parameters (see :mod:`fesrun.models.leg`)."""
-        if self.knee is None or self.Ta is None:
-            raise InputError(f"subject {self.id} has no identified knee model yet")
-        return LegParams(knee=self.knee, Ta=self.Ta, fatigue=self.fatigue)
 
 
 def _subject_from_document(doc: Document, require_model: bool) -> Subject:
@@ -198,7 +148,7 @@ def subject_to_dict(subject: Subject) -> dict:
 
 
 _HEADER = """\
-# fesrun subject file (format: fesrun.subjects). Units: alpha 1/(kg m^2), beta 1/s^2, theta_eq and
+# fesrun subject file (format: fesrun.io.subjects). Units: alpha 1/(kg m^2), beta 1/s^2, theta_eq and
 # phi0 rad, d1 d3 d5 c0 N m, c1 N m/rad, c2 N m/rad^2, d2 N m s/rad, d4 d6 1/rad, c3 s/rad,
 # Ta T_f T_r s, currents mA. Angles: phi = pi/2 - theta - theta_eq (anatomical, 0 = full extension).
 """
@@ -235,7 +185,7 @@ def save_subject(subject: Subject, path: str | Path, history_dir: str | Path | N
 
 def virtual_subject_dir() -> Path:
     """Return the folder of the built-in virtual participants (``subjects/virtual``)."""
-    return Path(__file__).resolve().parent.parent / "subjects" / "virtual"
+    return Path(__file__).resolve().parents[2] / "subjects" / "virtual"
 
 
 def find_virtual_subject(name: str, extra_dirs: list[Path] | None = None) -> Path:

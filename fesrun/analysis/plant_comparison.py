@@ -13,11 +13,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .models import current_for_stimulation, normalized_stimulation, simulate
-from .models.knee import (anatomical_angle, relaxed_torque, rest_angle, shank_angle, static_stimulation_for_angle,
+from ..models import current_for_stimulation, normalized_stimulation, simulate
+from ..models.knee import (anatomical_angle, relaxed_torque, rest_angle, shank_angle, static_stimulation_for_angle,
                           torque_length)
-from .plans import sinusoid_shape
-from .subjects import PARAM_UNITS, Subject
+from ..protocol.plans import sinusoid_shape
+from ..models.subject import PARAM_UNITS, Subject
 
 
 @dataclass

@@ -14,7 +14,8 @@ from typing import Any, Callable
 
 import yaml
 
-from .errors import InputFileError
+from ..errors import InputFileError
+from ..settings import Key
 
 Path_ = tuple  # a location inside the document, e.g. ("steps", 2, "current_mA")
 
@@ -119,41 +120,6 @@ def format_path(where: Path_) -> str:
 
 # ---------------------------------------------------------------------------------------------
 # A strict schema: every key known, every type and range checked, every message names the value.
-
-
-@dataclass(frozen=True)
-class Key:
-    """One allowed key of a mapping.
-
-    Attributes
-    ----------
-    name : str
-    kind : str
-        ``"number"``, ``"int"``, ``"str"``, ``"bool"``, ``"numbers"`` (a list of numbers),
-        ``"number_or_name"`` (a number, or one of ``choices``), ``"mapping"``, ``"list"``.
-    required : bool
-    default : Any
-        Used when the key is absent and not required.
-    lo, hi : float or None
-        Inclusive bounds of a number (each item of a list).
-    lo_open : bool
-        The lower bound is exclusive (``> lo``).
-    choices : tuple
-        Allowed strings.
-    help : str
-        What it means and its unit; shown by ``fesrun protocol check`` and in error messages.
-    """
-
-    name: str
-    kind: str
-    required: bool = False
-    default: Any = None
-    lo: float | None = None
-    hi: float | None = None
-    lo_open: bool = False
-    choices: tuple = ()
-    help: str = ""
-    min_items: int = 1
 
 
 def _range_text(key: Key) -> str:

@@ -46,12 +46,12 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from .identify.joint import activation_and_fitness
-from .identify.passive import static_torque
-from .identify.response import knee_angle_response, knee_from_groups
+from ..identify.joint import activation_and_fitness
+from ..identify.passive import static_torque
+from ..identify.response import knee_angle_response, knee_from_groups
 from .metrics import contraction_torque, normalized_torque_time_integral, peak_torque
-from .models import FatigueParams, LegParams, activation_response, normalized_stimulation
-from .store import SessionData, StepData, list_sessions, open_session
+from ..models import FatigueParams, LegParams, activation_response, normalized_stimulation
+from ..io.store import SessionData, StepData, list_sessions, open_session
 
 DPI = 150
 WIDTH_IN = 8.0

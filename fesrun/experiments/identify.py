@@ -15,15 +15,16 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Iterator
 
-from . import __version__
-from .errors import FesrunError, InputError, RunAborted
-from .identify.procedure import Identification, StepSamples
-from .plans import ProtocolSummary, compile_step, summarize
-from .protocols import Protocol, builtin_protocol, load_protocol
-from .rig import SimRigConfig, StimulationLimits, check_rig, load_rig_config, make_sim_rig
-from .runner import ProgressFn, Runner, sigterm_as_interrupt
-from .store import SessionStore
-from .subjects import Stimulation, Subject, find_virtual_subject, load_subject, save_subject, subject_text
+from .. import __version__
+from ..errors import FesrunError, InputError, RunAborted
+from ..identify.procedure import Identification, StepSamples
+from ..protocol.plans import ProtocolSummary, compile_step, summarize
+from ..protocol.schema import Protocol, builtin_protocol, load_protocol
+from ..rig import SimRigConfig, StimulationLimits, check_rig, load_rig_config, make_sim_rig
+from ..engine.runner import ProgressFn, Runner, sigterm_as_interrupt
+from ..io.store import SessionStore
+from ..io.subjects import find_virtual_subject, load_subject, save_subject, subject_text
+from ..models.subject import Stimulation, Subject
 
 _SUBJECT_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 
@@ -200,8 +201,8 @@ def refit_session(results_path: str | Path, subjects_dir: str | Path = "subjects
     InputError
         The file is not an identification session of fesrun.
     """
-    from .rig import Calibration
-    from .store import open_session
+    from ..rig import Calibration
+    from ..io.store import open_session
     path = Path(results_path)
     if not path.is_file():
         raise InputError(f"{path}: no such session file")

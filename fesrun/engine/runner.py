@@ -26,14 +26,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .control.base import ESTIMATE_UNITS, Controller, Reference
-from .errors import DeadlineError, DeviceError
-from .models import current_for_stimulation, normalized_stimulation
-from .plans import StepPlan
-from .protocols import Step
-from .records import CLAMP_CODES, StepRecord
-from .rig.interfaces import Calibration, Rig
-from .store import SessionStore
+from ..control.base import ESTIMATE_UNITS, Controller, Reference
+from ..errors import DeadlineError, DeviceError
+from ..models import current_for_stimulation, normalized_stimulation
+from ..protocol.plans import StepPlan
+from ..protocol.schema import Step
+from ..io.records import CLAMP_CODES, StepRecord
+from ..rig.interfaces import Calibration, Rig
+from ..io.store import SessionStore
 
 ProgressFn = Callable[[Step, float, float], None]   # (step, seconds done in step, step duration s)
 
@@ -231,7 +231,7 @@ class ControlLink:
         return float(normalized_stimulation(current_mA, self.threshold_mA, self.saturation_mA))
 
     def columns(self) -> dict:
-        """Return the closed-loop step's extra record columns (see :data:`fesrun.records.COLUMNS`)."""
+        """Return the closed-loop step's extra record columns (see :data:`fesrun.io.records.COLUMNS`)."""
         cols = {
             "theta_ref_deg": (np.float64, "deg", "reference: shank angle above the subject's rest (controller frame)"),
             "theta_deg": (np.float64, "deg", "measured shank angle in the controller's frame"),

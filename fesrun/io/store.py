@@ -39,9 +39,9 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from . import __version__
+from .. import __version__
 from .records import COLUMNS, DERIVED, StepRecord
-from .rig.interfaces import Calibration
+from ..rig.interfaces import Calibration
 
 FORMAT = "fesrun-session-1"
 CHUNK_ROWS = 4096

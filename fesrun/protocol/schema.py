@@ -22,9 +22,10 @@ import hashlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .errors import ProtocolFileError
-from .subjects import PULSE_KEYS
-from .yamlio import Document, Key, check_mapping, format_path, load_document
+from ..errors import ProtocolFileError
+from ..io.subjects import PULSE_KEYS
+from ..io.yamlio import Document, check_mapping, format_path, load_document
+from ..settings import Key
 
 LEVELS = ("saturation", "threshold")
 
@@ -435,7 +436,7 @@ def load_protocol(path: str | Path, known: set[str] | None = None, text: str | N
 
 def builtin_protocol_dir() -> Path:
     """Return the folder of the built-in protocols (``protocols/``)."""
-    return Path(__file__).resolve().parent.parent / "protocols"
+    return Path(__file__).resolve().parents[2] / "protocols"
 
 
 def builtin_protocol(name: str) -> Path:

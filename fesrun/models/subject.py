@@ -1,0 +1,66 @@
+"""A participant's parameters: what a plant, a fit or a model-based controller works with.
+
+These are plain values; :mod:`fesrun.io.subjects` reads and writes them as subject files, so
+controllers and rigs depend on this module only, never on the file format.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from ..errors import InputError
+from .fatigue import FatigueParams
+from .knee import KneeParams
+from .leg import LegParams
+
+# Unit of every parameter a subject file holds (and of mgl = beta / alpha, fitted by Test 2).
+PARAM_UNITS = {
+    "alpha": "1/(kg m^2)", "beta": "1/s^2", "theta_eq": "rad", "phi0": "rad", "d1": "N m", "d2": "N m s/rad",
+    "d3": "N m", "d4": "1/rad", "d5": "N m", "d6": "1/rad", "c0": "N m", "c1": "N m/rad", "c2": "N m/rad^2",
+    "c3": "s/rad", "c4": "", "mgl": "N m", "Ta": "s", "T_f": "s", "T_r": "s", "mu_min": "",
+    "threshold_mA": "mA", "saturation_mA": "mA",
+}
+
+@dataclass(frozen=True)
+class Stimulation:
+    """Stimulation settings and recruitment limits of one participant (currents in mA)."""
+
+    threshold_mA: float | None = None
+    saturation_mA: float | None = None
+    frequency_Hz: float = 35.0
+    pulse_width_us: float = 400.0
+    max_mA: float = 80.0
+    threshold_rule_mA: float | None = None
+    saturation_rule_mA: float | None = None
+
+
+@dataclass(frozen=True)
+class Subject:
+    """A participant's model: everything a plant or a model-based controller needs.
+
+    Sections not yet identified are ``None`` (a new participant's file may hold only its id and
+    stimulation settings).
+    """
+
+    id: str
+    knee: KneeParams | None = None
+    Ta: float | None = None
+    stimulation: Stimulation = field(default_factory=Stimulation)
+    fatigue: FatigueParams | None = None
+    description: str = ""
+    source: str = ""
+    identification: dict = field(default_factory=dict)
+    control: dict = field(default_factory=dict)
+
+    @property
+    def is_complete(self) -> bool:
+        """True when the subject can be simulated: knee, activation and recruitment are known."""
+        s = self.stimulation
+        return (self.knee is not None and self.Ta is not None
+                and s.threshold_mA is not None and s.saturation_mA is not None)
+
+    def leg_params(self) -> LegParams:
+        """Return the state-equation parameters (see :mod:`fesrun.models.leg`)."""
+        if self.knee is None or self.Ta is None:
+            raise InputError(f"subject {self.id} has no identified knee model yet")
+        return LegParams(knee=self.knee, Ta=self.Ta, fatigue=self.fatigue)
