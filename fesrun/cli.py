@@ -50,10 +50,12 @@ def _print_stale(paths: list) -> None:
 
 
 def _print_clamp_counts(counts: dict) -> None:
-    shaped = {k: v for k, v in counts.items() if v}
-    if shaped:
-        console.print("stimulation clamp changed " + ", ".join(f"{v} command(s) ({k})" for k, v in shaped.items())
-                      + " -- see the 'clamp' column of the results file")
+    for layer, by_reason in counts.items():
+        shaped = {k: v for k, v in by_reason.items() if v}
+        if shaped:
+            what = "stimulation clamp" if layer == "stimulator" else f"{layer} safety layer"
+            console.print(f"{what} changed " + ", ".join(f"{v} command(s) ({k})" for k, v in shaped.items())
+                          + " -- see the 'clamp' column of the results file")
 
 
 def _report_identify(outcome, compare_with_plant: bool = False) -> None:
@@ -78,8 +80,7 @@ def _identify(subject: str, protocol: Path | None, plant: Path | None, seed, rea
         prepared = prepare_identify(subject, protocol, plant, seed, subjects, results, rig)
         summary = summarize(prepared.protocol)
         console.print(escape(f"identify {subject} with protocol {prepared.protocol.path} "
-                             f"({format_duration(summary.duration_s)}) on the simulated rig, virtual participant "
-                             f"{prepared.plant.id} ({prepared.plant_path}), seed {prepared.seed}"))
+                             f"({format_duration(summary.duration_s)}) on {prepared.rig.describe(prepared.seed)}"))
         with protocol_progress(console, summary.duration_s) as progress:
             outcome = run_identify(prepared, realtime=realtime, progress=progress)
     except FesrunError as exc:
@@ -188,10 +189,10 @@ def protocol_kinds(
 ) -> None:
     """List the protocol step kinds and their settings."""
     from .display import step_kinds_table
-    from .protocol.schema import STEP_KINDS
+    from .protocol.registry import STEP_KINDS
     if kind is not None and kind not in STEP_KINDS:
         _fail(InputError(f"unknown step kind {kind!r}; the kinds are: {', '.join(STEP_KINDS)}"))
-    console.print(step_kinds_table(STEP_KINDS, kind))
+    console.print(step_kinds_table({k.name: (k.source, k.summary, k.keys) for k in STEP_KINDS.values()}, kind))
 
 
 ControllerName = Annotated[str, typer.Argument(help="Controller: pd, pid, fc (chapter 3's fatigue-compensating "
@@ -263,8 +264,8 @@ def _trial(controller: str, subject: str, protocol: Path | None, plant: Path | N
                                  subjects, results, rig, _parse_sets(set_), leg)
         summary = summarize(prepared.protocol)
         out.print(escape(f"trial {controller} on {subject} ({prepared.subject_path}) with protocol "
-                         f"{prepared.protocol.path} ({format_duration(summary.duration_s)}) on the simulated rig, "
-                         f"virtual participant {prepared.plant.id}, seed {prepared.seed}"))
+                         f"{prepared.protocol.path} ({format_duration(summary.duration_s)}) on "
+                         f"{prepared.rig.describe(prepared.seed)}"))
         with protocol_progress(out, summary.duration_s) as progress:
             outcome = run_trial(prepared, realtime=realtime, progress=progress)
     except FesrunError as exc:
@@ -337,7 +338,7 @@ def controller_settings_cmd(
     from .display import step_kinds_table
     if controller is not None and controller not in CONTROLLERS:
         _fail(InputError(f"unknown controller {controller!r}; the controllers are: {', '.join(CONTROLLERS)}"))
-    kinds = {name: {"test": spec.source, "summary": spec.title, "keys": spec.keys} for name, spec in CONTROLLERS.items()}
+    kinds = {name: (spec.source, spec.title, spec.keys) for name, spec in CONTROLLERS.items()}
     console.print(step_kinds_table(kinds, controller, title="Controllers and their settings", what="controller",
                                    caption="Set them in a trial protocol (controller: {nmpc: {...}}), in a subject "
                                            "file (control: {pd: {...}}) or with --set KEY=VALUE."))

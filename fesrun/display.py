@@ -63,18 +63,21 @@ def comparison_table(c: Comparison) -> Table:
 def step_kinds_table(kinds: dict, only: str | None = None, title: str = "Protocol step kinds and their settings",
                      caption: str = "Every step also takes `name` (its group in the results file; default: the kind).",
                      what: str = "kind") -> Table:
-    """Return the reference table of protocol step kinds (or controllers) and their settings."""
+    """Return the reference table of protocol step kinds (or controllers) and their settings.
+
+    ``kinds`` maps each name to ``(source, summary, keys)``.
+    """
     table = Table(title=title, title_justify="left", show_lines=True)
     for name, justify in ((what, "left"), ("setting", "left"), ("default", "left"), ("allowed", "left"),
                           ("meaning", "left")):
         table.add_column(name, justify=justify)
-    for kind, spec in kinds.items():
+    for kind, (source, summary, keys) in kinds.items():
         if only is not None and kind != only:
             continue
         first = True
-        for key in spec["keys"]:
+        for key in keys:
             allowed = _allowed(key)
-            cells = (f"{kind}\n({spec['test']})\n{spec['summary']}" if first else "", key.name,
+            cells = (f"{kind}\n({source})\n{summary}" if first else "", key.name,
                      "required" if key.required else _default_text(key.default), allowed, key.help)
             table.add_row(*(escape(c) for c in cells))     # help texts hold brackets: not markup
             first = False

@@ -419,14 +419,14 @@ def test_identify_subjects_is_a_file(tmp_path, dirs):
 
 def test_protocol_kinds_lists_every_kind_and_setting(monkeypatch):
     from fesrun import cli
-    from fesrun.protocol.schema import STEP_KINDS
+    from fesrun.protocol.registry import STEP_KINDS
     monkeypatch.setattr(cli.console, "width", 300)          # wide enough that no word is split
     result = invoke("protocol", "kinds")
     assert result.exit_code == 0, result.output
     flat = "".join(result.output.split())
     for kind, spec in STEP_KINDS.items():
         assert kind in flat
-        for key in spec["keys"]:
+        for key in spec.keys:
             assert key.name in flat, (kind, key.name)
     assert "[low,high]" in flat                            # brackets in help texts survive
     bad = invoke("protocol", "kinds", "nope")

@@ -328,8 +328,8 @@ def test_every_step_kind_names_its_keys_and_source():
     assert list(STEP_KINDS) == ["threshold_ramp", "push_pull", "isometric", "pendulum", "sinusoid", "fatigue",
                                 "closed_loop", "contraction", "rest"]
     for kind, spec in STEP_KINDS.items():
-        assert spec["summary"] and spec["test"] and spec["keys"], kind
-        for key in spec["keys"]:
+        assert spec.name == kind and spec.summary and spec.source and spec.keys and spec.phases, kind
+        for key in spec.keys:
             assert key.help, f"{kind}.{key.name} has no help"
 
 

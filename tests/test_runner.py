@@ -25,7 +25,7 @@ from fesrun.io.subjects import find_virtual_subject, load_subject
 
 RATE_HZ = 100.0
 DT = 1.0 / RATE_HZ
-CHANNEL, PULSE_WIDTH_US = 1, 400.0
+PULSE_WIDTH_US = 400.0
 CTX = PlanContext(RATE_HZ, threshold_mA=23.2, saturation_mA=76.8)
 
 PROTOCOL = """\
@@ -57,7 +57,7 @@ def p1():
 
 def make_rig(max_mA=80.0, slew=2000.0, seed=1):
     rig = make_sim_rig(p1(), SimRigConfig(), StimulationLimits(max_mA, slew), seed=seed)
-    rig.stimulator.start(35.0, PULSE_WIDTH_US)
+    rig.start(35.0, PULSE_WIDTH_US)
     return rig
 
 
@@ -141,7 +141,7 @@ def test_one_step_records_the_plan_on_the_rig(store, name):
     device = DeviceLog(rig, events)
     rig.fixture = FixtureLog(rig.fixture, rig.clock, events)
     step, plan = plan_of(name)
-    runner = Runner(rig, store, CHANNEL, PULSE_WIDTH_US, RATE_HZ)
+    runner = Runner(rig, store, RATE_HZ)
 
     record = runner.run_step(step, plan)
     c = record.view()
@@ -194,7 +194,7 @@ def test_steps_in_sequence_continue_in_time_and_stop_between(store):
     rig = make_rig()
     events = []
     DeviceLog(rig, events)
-    runner = Runner(rig, store, CHANNEL, PULSE_WIDTH_US, RATE_HZ)
+    runner = Runner(rig, store, RATE_HZ)
     t_end = 0.0
     for name in ("ramp", "iso"):
         step, plan = plan_of(name)
@@ -213,7 +213,7 @@ def test_commands_above_the_limit_are_clamped_and_say_why(store):
     device = DeviceLog(rig, [])
     step, plan = plan_of("over")                  # trains of 20, 60 and 100 mA
     assert plan.current_mA.max() == 100.0
-    record = Runner(rig, store, CHANNEL, PULSE_WIDTH_US, RATE_HZ).run_step(step, plan)
+    record = Runner(rig, store, RATE_HZ).run_step(step, plan)
     c = record.view()
 
     np.testing.assert_array_equal(c["command_mA"], plan.current_mA.astype(np.float32))   # the ask is kept
@@ -258,7 +258,7 @@ def test_a_non_finite_command_stops_the_stimulator(store):
     k_bad = int(np.flatnonzero(plan.current_mA > 0)[0]) + 10
     plan.current_mA[k_bad] = math.nan
     with pytest.raises(SafetyLimitError, match="not a finite number"):
-        Runner(rig, store, CHANNEL, PULSE_WIDTH_US, RATE_HZ).run_step(step, plan)
+        Runner(rig, store, RATE_HZ).run_step(step, plan)
     assert len(device.sent) == k_bad                 # nothing of the bad command was sent
     assert events[-1] == ("stop",)
     assert rig.plant.current_mA == 0.0 and rig.stimulator.stopped
@@ -290,7 +290,7 @@ def test_a_sensor_error_propagates_and_nothing_is_sent_after_it(store, exc):
     step, plan = plan_of("ramp")
     fail_at = int(np.flatnonzero(plan.current_mA > 0)[0]) + 20     # in the middle of the first train
     rig.sensors = FailingSensors(rig.sensors, fail_at, exc, events)
-    runner = Runner(rig, store, CHANNEL, PULSE_WIDTH_US, RATE_HZ)
+    runner = Runner(rig, store, RATE_HZ)
 
     try:
         runner.run_step(step, plan)
@@ -337,7 +337,7 @@ def test_consecutive_late_samples_raise_deadline_error(store, max_late, start):
     device = DeviceLog(rig, [])
     rig.clock = LateClock(rig.clock, lambda k: LATE if k >= start else ON_TIME)
     step, plan = plan_of("ramp")
-    runner = Runner(rig, store, CHANNEL, PULSE_WIDTH_US, RATE_HZ, max_late_samples=max_late)
+    runner = Runner(rig, store, RATE_HZ, max_late_samples=max_late)
     with pytest.raises(DeadlineError, match=f"{max_late} times in a row"):
         runner.run_step(step, plan)
     assert rig.clock.waits == start + max_late        # raised on the max_late-th late sample, not later
@@ -356,7 +356,7 @@ def test_late_samples_interleaved_with_on_time_ones_do_not_stop_the_run(store, p
     rig = make_rig()
     rig.clock = LateClock(rig.clock, lambda k: pattern[k % len(pattern)])
     step, plan = plan_of("ramp")
-    record = Runner(rig, store, CHANNEL, PULSE_WIDTH_US, RATE_HZ, max_late_samples=5).run_step(step, plan)
+    record = Runner(rig, store, RATE_HZ, max_late_samples=5).run_step(step, plan)
     assert record.filled == plan.n
     assert rig.clock.waits == plan.n
 
@@ -367,7 +367,7 @@ def test_ctrl_c_is_answered_even_when_the_process_started_ignoring_it():
     import signal
     import time
 
-    from fesrun.engine.runner import sigterm_as_interrupt
+    from fesrun.engine.guard import sigterm_as_interrupt
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         with sigterm_as_interrupt():

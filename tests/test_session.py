@@ -141,9 +141,9 @@ def test_realtime_session_is_not_late_after_slow_fits_between_steps(tmp_path, mo
                         "  - rest: {duration_s: 0.5, knee_deg: 60}\n")
     add_step = Identification.add_step
 
-    def slow_add_step(self, step):
+    def slow_add_step(self, step, fit=None):
         time.sleep(0.4)                         # 40 samples at 100 Hz: far beyond the deadline streak
-        return add_step(self, step)
+        return add_step(self, step, fit)
 
     monkeypatch.setattr(Identification, "add_step", slow_add_step)
     prepared = prepare_identify("P1", protocol_path=protocol, seed=1, subjects_dir=tmp_path / "s",

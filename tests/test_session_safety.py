@@ -26,7 +26,8 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from fesrun.experiments import identify as session_mod
+from fesrun.rig import factory as rig_factory
+from fesrun.rig import sim as rig_sim
 from fesrun.cli import app
 from fesrun.errors import DeviceError, FitError, InputError, RunAborted
 from fesrun.identify.procedure import Identification
@@ -98,7 +99,7 @@ class Trace:
         read, advance, set_pulses = SimSensors.read, SimPlant.advance_to, SimStimulator.set_pulses
         start, stop, wait_until = SimStimulator.start, SimStimulator.stop, SimClock.wait_until
         finish, set_attrs, create = SessionStore.finish, SessionStore.set_attrs, SessionStore.create.__func__
-        make_sim_rig = session_mod.make_sim_rig
+        make_sim_rig = rig_sim.make_sim_rig
 
         def traced_read(self):
             trace._tick("read")
@@ -158,7 +159,7 @@ class Trace:
         monkeypatch.setattr(SessionStore, "finish", traced_finish)
         monkeypatch.setattr(SessionStore, "set_attrs", traced_set_attrs)
         monkeypatch.setattr(SessionStore, "create", classmethod(traced_create))
-        monkeypatch.setattr(session_mod, "make_sim_rig", traced_make_sim_rig)
+        monkeypatch.setattr(rig_sim, "make_sim_rig", traced_make_sim_rig)
 
     def inject(self, site, at, exc):
         self.fail = (site, at, exc)
@@ -290,7 +291,7 @@ def test_an_error_mid_step_stops_stimulation_first_and_keeps_the_samples(dirs, t
     # the fesrun reader agrees; the subject file was not written
     data = open_session(path)
     assert data.attrs["status"] == "aborted" and data.steps[STEP2].columns["t_s"].size == rows
-    assert set(data.attrs["clamp_counts"]) == {"ceiling", "slew", "negative"}
+    assert set(data.attrs["clamp_counts"]["stimulator"]) == {"ceiling", "slew", "negative"}
     assert not (subjects / "P1.yaml").exists()
 
 
@@ -384,7 +385,7 @@ def test_a_rig_that_fails_its_check_stimulates_nothing_and_creates_no_file(dirs,
     def failing_check(rig):
         raise DeviceError("the rig's stimulator (X) does not implement Stimulator")
 
-    monkeypatch.setattr(session_mod, "check_rig", failing_check)
+    monkeypatch.setattr(rig_factory, "check_rig", failing_check)
     with pytest.raises(DeviceError, match="does not implement"):
         run(prepare(dirs))
     assert session_files(results) == [] and trace.stores == []

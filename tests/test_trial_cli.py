@@ -20,6 +20,7 @@ from fesrun.cli import app
 from fesrun.models.leg import LegParams, rhs
 from fesrun.protocol.schema import builtin_protocol
 from fesrun.rig.sim import SimPlant
+from fesrun.io.store import open_session
 from fesrun.io.subjects import find_virtual_subject, load_subject, save_subject
 
 runner = CliRunner()
@@ -168,7 +169,7 @@ def test_controller_settings_lists_every_controller():
 
 def test_ctrl_c_mid_trial_stops_stimulation_and_keeps_the_samples(folders, monkeypatch):
     from fesrun.control import pid
-    from fesrun.io.store import open_session
+
     calls = {"n": 0}
     original = pid.PIDController.update
 
@@ -197,4 +198,24 @@ def test_a_realtime_nmpc_trial_keeps_its_deadlines(folders, tmp_path):
                   .replace("ssrms_s: [10, 30]", ""))
     result = run(folders, "trial", "nmpc", "P1", "--protocol", short, "--realtime", "--json")
     assert result.exit_code == 0, result.output
-    assert json.loads(result.stdout)["solve_ms"]["max"] < 10.0
+    out = json.loads(result.stdout)
+    # the whole per-sample work of the controller (estimators, equilibrium, terminal weight, solve)
+    assert out["control_ms"]["max"] < 10.0, out["control_ms"]
+    assert out["deadlines"]["missed"] == 0, out["deadlines"]
+    # recomputed from the file's own columns: every sample started on time, no update took 10 ms
+    (path,) = folders[1].rglob("*_trial-nmpc.h5")
+    step = open_session(path).steps["01_regulation"]
+    assert np.all(step.columns["late_ms"] == 0.0)
+    assert float(np.max(step.columns["control_ms"])) == pytest.approx(out["control_ms"]["max"], rel=1e-6)
+    assert step.columns["control_ms"].size == 150
+
+
+def test_a_controller_that_drives_an_actuator_the_rig_lacks_is_refused(folders, monkeypatch):
+    """A controller declares what it drives; the built-in rig has no knee motor: exit 2, nothing runs."""
+    from fesrun.actuators import KNEE_MOTOR, QUADRICEPS
+    from fesrun.control import registry
+    hybrid = replace(registry.CONTROLLERS["pd"], actuators=(QUADRICEPS.name, KNEE_MOTOR.name))
+    monkeypatch.setitem(registry.CONTROLLERS, "pd", hybrid)
+    result = run(folders, "trial", "pd", "P1", "--seed", "1")
+    assert_refused(result, folders, "the pd controller drives knee_motor, which the built-in simulated rig doesn't "
+                                    "have (it has: quadriceps)")

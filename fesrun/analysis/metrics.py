@@ -1,4 +1,4 @@
-"""Trial metrics (sections 3.5 and 4.3): RMS errors over windows, RMS current, fatigue, solve times.
+"""Trial metrics (sections 3.5 and 4.3): RMS errors over windows, RMS current, fatigue, per-sample times.
 
 Every function takes plain arrays (as a step's record or a session file holds them) and returns
 plain numbers, so the report can compute the same figures from stored files.
@@ -60,14 +60,13 @@ def tracking_metrics(t_s: np.ndarray, theta_deg: np.ndarray, theta_ref_deg: np.n
     return out
 
 
-def solve_time_stats(solve_ms: np.ndarray, iterations: np.ndarray | None = None) -> dict:
-    """Return the median, 99th percentile and maximum of per-sample solve times (ms) and mean iterations."""
-    solve_ms = np.asarray(solve_ms, dtype=float)
-    out = {"median": float(np.median(solve_ms)), "p99": float(np.percentile(solve_ms, 99)),
-           "max": float(np.max(solve_ms))}
-    if iterations is not None:
-        out["iterations_mean"] = float(np.mean(iterations))
-    return out
+def time_stats(times_ms: np.ndarray) -> dict:
+    """Return the median, 99th percentile and maximum of per-sample times in ms (``{median, p99, max}``)."""
+    times_ms = np.asarray(times_ms, dtype=float)
+    if not times_ms.size:
+        return {"median": math.nan, "p99": math.nan, "max": math.nan}
+    return {"median": float(np.median(times_ms)), "p99": float(np.percentile(times_ms, 99)),
+            "max": float(np.max(times_ms))}
 
 
 def contraction_torque(t_s: np.ndarray, torque_Nm: np.ndarray, phase: np.ndarray, train_phase: int,

@@ -16,7 +16,7 @@ import numpy as np
 from ..models import current_for_stimulation, normalized_stimulation, simulate
 from ..models.knee import (anatomical_angle, relaxed_torque, rest_angle, shank_angle, static_stimulation_for_angle,
                           torque_length)
-from ..protocol.plans import sinusoid_shape
+from ..protocol.steps.sinusoid import sinusoid_shape
 from ..models.subject import PARAM_UNITS, Subject
 
 

@@ -8,17 +8,24 @@ rad, extension positive, :math:`\phi = \pi/2 - \theta - \theta_{eq}`. For an ide
 40 deg set point lifts the shank 40 deg above where it hangs. The runner converts the encoder's
 anatomical angle with the subject's ``theta_eq``; the controller never sees the plant.
 
-Each sample the runner calls :meth:`Controller.update` with the measured angle, the reference,
-and the normalised stimulation the rig actually applied over the past interval (after the clamp:
-what the muscle got, so the activation and fatigue estimates follow eq. 2.6 / 3.6 of the truth
-that was sent). The controller returns a :class:`Command` for the next interval.
+Actuators
+---------
+A controller drives the actuators it names in :attr:`Controller.actuators` (the names of
+:mod:`fesrun.actuators`: ``quadriceps``, ``knee_motor``); a trial on a rig that lacks one is
+refused before anything starts. Each sample the runner calls :meth:`Controller.update` with the
+measured angle, the reference, and the value each actuator actually applied over the past
+interval (after the rig's safety layer: what the muscle got, so the activation and fatigue
+estimates follow eq. 2.6 / 3.6 of the truth that was sent). The controller returns a
+:data:`Command`, one value per actuator, for the next interval: normalised stimulation ``u`` in
+[0, 1] for a stimulation channel (eq. 4.5 maps it to a current), N m for a motor.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import NamedTuple, Protocol, runtime_checkable
+from collections.abc import Mapping
+from typing import Protocol, runtime_checkable
 
 
 @dataclass(frozen=True)
@@ -40,19 +47,7 @@ class Reference:
     theta_ddot_rad_s2: float = 0.0
 
 
-class Command(NamedTuple):
-    """What a controller asks for over the next interval.
-
-    Attributes
-    ----------
-    stimulation : float
-        Normalised stimulation ``u`` in [0, 1] (eq. 4.5 maps it to a current).
-    motor_Nm : float
-        Knee motor torque in N m, extension positive (hybrid rigs; 0 on FES-only rigs).
-    """
-
-    stimulation: float
-    motor_Nm: float = 0.0
+Command = dict          # actuator name -> value over the next interval, e.g. {"quadriceps": 0.42}
 
 
 @runtime_checkable
@@ -65,6 +60,8 @@ class Controller(Protocol):
         Short name (``pd``, ``pid``, ``fc``, ``nmpc``).
     dt_s : float
         Sample interval in s.
+    actuators : tuple of str
+        The actuators it drives (:mod:`fesrun.actuators`), the keys of its commands.
     estimate_names : tuple of str
         Names of what :meth:`estimates` returns, in order; their units are in
         :data:`ESTIMATE_UNITS`. The runner records them with every sample.
@@ -72,19 +69,24 @@ class Controller(Protocol):
 
     name: str
     dt_s: float
+    actuators: tuple
     estimate_names: tuple
 
     def reset(self, t_s: float, theta_rad: float) -> None:
         """Start a trial at time ``t_s`` with the shank at ``theta_rad`` (rested muscle, no history)."""
 
-    def update(self, t_s: float, theta_rad: float, reference: Reference, applied_u: float) -> Command:
-        """Return the command for the interval starting at ``t_s``.
+    def update(self, t_s: float, theta_rad: float, reference: Reference, applied: Mapping[str, float]) -> Command:
+        """Return the command of each actuator for the interval starting at ``t_s``.
 
-        ``applied_u`` is the normalised stimulation the rig applied over the previous interval.
+        ``applied`` holds, per actuator, what the rig applied over the previous interval (in the
+        controller's units: normalised stimulation, N m).
         """
 
     def estimates(self) -> tuple:
         """Return the current internal estimates, in the order of ``estimate_names``."""
+
+    def warnings(self) -> list[str]:
+        """Return what a trial should tell its user of this controller's run (e.g. set points it can't hold)."""
 
 
 # Units of every estimate a controller may expose (recorded as ``est_<name>`` columns).

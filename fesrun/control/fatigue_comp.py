@@ -49,13 +49,18 @@ sample and leaves the state alone.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import numpy as np
 
+from ..actuators import QUADRICEPS
 from ..errors import InputError
 from ..models.subject import Subject
 from ..settings import Key
 from .base import Command, Reference, clip_unit, elapsed_intervals, plausible_angle, plausible_reference
 from .estimators import MuscleEstimator, VelocityFilter
+
+STIM = QUADRICEPS.name
 
 N_INPUTS = 7          # y of eq. 3.33, the bias "1" included
 _MU_FLOOR = 1e-3      # eq. 3.27 keeps mu_hat > 0, but mu_min may be ~0 (Table 3.1 subject 3 RL): no 1/0
@@ -163,6 +168,7 @@ class FatigueCompController:
     """
 
     name = "fc"
+    actuators = (QUADRICEPS.name,)
     estimate_names = ("velocity_rad_s", "activation", "fitness", "error_rad", "filtered_error_rad_s",
                       "desired_activation", "nn_output")
 
@@ -187,15 +193,15 @@ class FatigueCompController:
         self.e_x = 0.0
         self._t_last: float | None = None
 
-    def update(self, t_s: float, theta_rad: float, reference: Reference, applied_u: float) -> Command:
+    def update(self, t_s: float, theta_rad: float, reference: Reference, applied: Mapping[str, float]) -> Command:
         """Return the stimulation for the interval starting at ``t_s`` (eq. 3.45)."""
-        applied = clip_unit(applied_u)
+        u_applied = clip_unit(applied[STIM])
         for _ in range(elapsed_intervals(t_s, self._t_last, self.dt_s)):
-            self.muscle.advance(applied)          # x_hat, mu_hat now (eq. 3.27, 3.28)
+            self.muscle.advance(u_applied)        # x_hat, mu_hat now (eq. 3.27, 3.28)
         self._t_last = t_s
         ref = reference
         if not (plausible_angle(theta_rad) and plausible_reference(ref)):
-            return Command(0.0)                   # no usable angle: stimulate nothing, keep the state
+            return {STIM: 0.0}                    # no usable angle: stimulate nothing, keep the state
         q_dot = self.velocity.update(theta_rad)
         x_hat, mu_hat = self.muscle.activation, max(self.muscle.fitness, _MU_FLOOR)
         self.e = ref.theta_rad - theta_rad                                  # eq. 3.12
@@ -207,12 +213,16 @@ class FatigueCompController:
         self.e_x = x_hat - self.x_d                                          # eq. 3.40
         u = x_hat + self.Ta * (x_d_dot + mu_hat * self.r - self.k * self.e_x)   # eq. 3.45, 2/w = Ta
         self.nn.learn(y, self.r, self.dt_s)                                  # eq. 3.38, for the next sample
-        return Command(clip_unit(u))
+        return {STIM: clip_unit(u)}
 
     def estimates(self) -> tuple:
         """Velocity (rad/s), activation, fitness, e (rad), r (rad/s), x_d, NN output."""
         return (self.velocity.value, self.muscle.activation, self.muscle.fitness, self.e, self.r, self.x_d,
                 self.S)
+
+    def warnings(self) -> list[str]:
+        """Nothing to say after a trial."""
+        return []
 
 
 # -- settings and builder ------------------------------------------------------------------------
@@ -249,7 +259,7 @@ KEYS: dict[str, list[Key]] = {
 }
 
 
-def build_fc(subject: Subject, dt_s: float, settings: dict) -> FatigueCompController:
+def build_fc(subject: Subject, dt_s: float, settings: dict, reference_rad=None) -> FatigueCompController:
     """Build the ``fc`` controller from the subject's fitted Ta and fatigue parameters and validated settings."""
     if not dt_s > 0:
         raise InputError(f"the sample interval must be positive, got {dt_s!r} s")

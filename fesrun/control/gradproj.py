@@ -86,6 +86,10 @@ class OcpModel:
         ``jac(x, u, p, A, B)`` writes :math:`\\partial f/\\partial x` (nx x nx) into ``A`` and
         :math:`\\partial f/\\partial u` (nx x nu) into ``B``.
     name : str
+    inputs : tuple of str
+        What each input drives (actuator names, :mod:`fesrun.actuators`), for a controller built on it.
+    u_min, u_max : tuple of float
+        The input box a controller solves it within (one bound per input).
     """
 
     nx: int
@@ -93,6 +97,9 @@ class OcpModel:
     f: object
     jac: object
     name: str = "model"
+    inputs: tuple = ()
+    u_min: tuple = ()
+    u_max: tuple = ()
 
 
 @dataclass(frozen=True)

@@ -25,8 +25,9 @@ import numba as nb
 import numpy as np
 from scipy.linalg import solve_continuous_are
 
+from ..actuators import QUADRICEPS
 from ..models import core
-from ..models.core import TA, N_LEG
+from ..models.core import N_LEG, TA, THETA_EQ
 from ..models.knee import KneeParams
 from ..models.subject import Subject
 from .gradproj import OcpModel
@@ -95,8 +96,11 @@ def knee4_jac(x, u, p, A, B):
     B[2, 0] = 1.0 / p[TA]
 
 
-KNEE3 = OcpModel(nx=3, nu=1, f=knee3_f, jac=knee3_jac, name="knee, eq. 4.6")
-KNEE4 = OcpModel(nx=4, nu=1, f=knee4_f, jac=knee4_jac, name="knee with fatigue, eq. 4.6 + 3.6")
+# One input, the quadriceps' normalised stimulation in [0, 1] (eq. 4.5).
+KNEE3 = OcpModel(nx=3, nu=1, f=knee3_f, jac=knee3_jac, name="knee, eq. 4.6", inputs=(QUADRICEPS.name,),
+                 u_min=(0.0,), u_max=(1.0,))
+KNEE4 = OcpModel(nx=4, nu=1, f=knee4_f, jac=knee4_jac, name="knee with fatigue, eq. 4.6 + 3.6",
+                 inputs=(QUADRICEPS.name,), u_min=(0.0,), u_max=(1.0,))
 
 
 def jacobians_at(model: OcpModel, x: np.ndarray, u: float, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -133,19 +137,53 @@ class Equilibrium:
         return 0.0 <= self.required <= 1.0
 
 
+@nb.njit(cache=True)
+def required_activation(theta, mu, tau_d, p):
+    r"""Return the activation that holds set point ``theta`` (rad) at fitness ``mu`` against ``tau_d`` (N m), unclipped.
+
+    Eq. 4.17's :math:`a_{eq}` (:func:`fesrun.models.core.static_activation`); ``inf`` where the
+    muscle gives no torque. ``p``: a leg's or the prediction models' parameter vector.
+    """
+    phi = HALF_PI - theta - p[THETA_EQ]
+    if not core.torque_length(phi, p) * mu > 0.0:
+        return math.inf
+    return core.static_activation(phi, mu, tau_d, p)
+
+
 def equilibrium(knee: KneeParams, theta_rad: float, fitness: float = 1.0, tau_d_Nm: float = 0.0) -> Equilibrium:
     r"""Solve :math:`f(x_{des}, u_{des}) = 0` for a set point (section 4.2.2).
 
-    At rest (:math:`\dot\theta = 0`) the activation enters eq. 4.6 linearly
-    (:func:`fesrun.models.core.static_activation`); where the muscle gives no torque it is ``inf``.
+    At rest (:math:`\dot\theta = 0`) the activation enters eq. 4.6 linearly (:func:`required_activation`).
     """
-    phi = HALF_PI - theta_rad - knee.theta_eq
-    v = knee.vector
-    required = float(core.static_activation(phi, fitness, tau_d_Nm, v))
-    if not core.torque_length(phi, v) * fitness > 0.0:
-        required = math.inf
+    required = float(required_activation(theta_rad, fitness, tau_d_Nm, knee.vector))
     a = min(max(required, 0.0), 1.0)
     return Equilibrium(theta_rad, a, a, required)
+
+
+@nb.njit(cache=True)
+def _bracket(grid, x):
+    """Return (i, w): ``x`` lies between grid[i] and grid[i + 1] at fraction w (clamped to the grid's ends)."""
+    n = grid.shape[0]
+    if n == 1 or x <= grid[0]:
+        return 0, 0.0
+    if x >= grid[n - 1]:
+        return n - 2, 1.0
+    i = np.searchsorted(grid, x) - 1
+    return i, (x - grid[i]) / (grid[i + 1] - grid[i])
+
+
+@nb.njit(cache=True)
+def interpolate_table(grid_x, grid_y, table, x, y, out):
+    """Write the bilinear interpolation of ``table`` (nx, ny, m, m) at (x, y) into ``out`` (m, m)."""
+    i, wx = _bracket(grid_x, x)
+    j, wy = _bracket(grid_y, y)
+    i1 = min(i + 1, grid_x.shape[0] - 1)
+    j1 = min(j + 1, grid_y.shape[0] - 1)
+    m = out.shape[0]
+    for a in range(m):
+        for b in range(m):
+            out[a, b] = ((1.0 - wx) * ((1.0 - wy) * table[i, j, a, b] + wy * table[i, j1, a, b])
+                         + wx * ((1.0 - wy) * table[i1, j, a, b] + wy * table[i1, j1, a, b]))
 
 
 def terminal_weight(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.ndarray:

@@ -6,9 +6,10 @@ Each sample (100 Hz by default):
 2. the velocity comes from the encoder: by the disturbance observer (offset-free, default) or by a
    filtered difference (the source's "discrete time derivative");
 3. the set point's equilibrium is solved from the model, :math:`f(x_{des}, u_{des}) = 0` (eq. 4.17),
-   with the current fitness and the estimated disturbance torque;
-4. the terminal weight P is the Riccati solution at that equilibrium (eq. 4.12-4.16), recomputed
-   when the set point moves;
+   with the current fitness and the estimated disturbance torque (a closed form, compiled);
+4. the terminal weight P, the Riccati solution at the set point's equilibrium (eq. 4.12-4.16), is
+   interpolated from a table computed when the controller is built (:class:`TerminalWeights`):
+   no Riccati equation is solved in the loop;
 5. the gradient-projection solver (:mod:`fesrun.control.gradproj`) improves the warm-started input
    trajectory within a fixed iteration budget, and its first value is applied.
 
@@ -27,10 +28,14 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
 
+from ..actuators import QUADRICEPS
+from ..errors import InputError
+from ..models import current_for_stimulation
 from ..models.knee import KneeParams
 from ..models.subject import Subject
 from ..settings import Key
@@ -38,11 +43,14 @@ from .base import Command, Reference, clip_unit, plausible_angle, plausible_refe
 from .estimators import MuscleEstimator, VelocityFilter
 from .gradproj import ADAPTIVE, EXPLICIT, GradientProjectionSolver, SolverOptions
 from .knee_ocp import (KNEE3, KNEE4, MU_CONST, TAU_D, Equilibrium, closed_loop_poles, equilibrium,
-                       jacobians_at, parameter_vector, terminal_weight)
+                       interpolate_table, jacobians_at, parameter_vector, required_activation, terminal_weight)
 from .observer import DisturbanceObserver
 
 FATIGUE, CHAPTER4 = "fatigue", "chapter4"
-RELINEARIZE_RAD = math.radians(2.0)     # a set point this far from the last linearisation gets a new P
+STIM = QUADRICEPS.name
+MAX_EXACT_SET_POINTS = 64      # a reference with more distinct values is tabulated at whole degrees
+FITNESS_POINTS = 6             # the fatigue formulation's P: at these fitness values, from the lowest to 1
+FITNESS_FLOOR = 0.05           # below it the muscle holds nothing the horizon could use
 
 KEYS = {"nmpc": [
     Key("formulation", "str", default=FATIGUE, choices=(FATIGUE, CHAPTER4),
@@ -100,12 +108,12 @@ class Linearization:
     state_names: tuple
 
 
-def weights(settings: dict) -> tuple[np.ndarray, np.ndarray]:
-    """Return Q and R of eq. 4.8 from the settings (Q is 4 x 4 for the fatigue formulation)."""
+def weights(settings: dict, n_inputs: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """Return Q and R of eq. 4.8 from the settings (Q is 4 x 4 for the fatigue formulation; R is ``r`` I)."""
     q = [settings["q_theta"], settings["q_theta_dot"], settings["q_activation"]]
     if settings["formulation"] == FATIGUE:
         q.append(settings["q_fitness"])
-    return np.diag(q), np.array([[settings["r"]]])
+    return np.diag(q), settings["r"] * np.eye(n_inputs)
 
 
 def linearize(subject: Subject, settings: dict, theta_rad: float, fitness: float = 1.0,
@@ -124,6 +132,61 @@ def linearize(subject: Subject, settings: dict, theta_rad: float, fitness: float
     return Linearization(eq, x_des, eq.u, A, B, Q, R, P, poles, names)
 
 
+class TerminalWeights:
+    """P of eq. 4.12 tabulated when the NMPC is built, over the set points it will be asked for (and the
+    fitness, in the fatigue formulation); each sample interpolates it, so no Riccati equation is solved
+    in the loop.
+
+    Each entry is the Riccati solution at the equilibrium of its set point and fitness without a
+    disturbance torque; where the equation has no solution (a set point the model can't hold, say)
+    the entry is zero (no terminal cost). Between entries P is interpolated linearly (bilinearly
+    over set point and fitness): a convex combination of positive semi-definite matrices, so still one.
+    Outside the grid the nearest entry holds.
+
+    Parameters
+    ----------
+    subject : Subject
+    settings : dict
+    theta_rad : ndarray
+        Set points of the grid, increasing, rad.
+    fitness : ndarray
+        Fitness values of the grid, increasing (``[1.0]`` for the chapter 4 formulation).
+    """
+
+    def __init__(self, subject: Subject, settings: dict, theta_rad: np.ndarray, fitness: np.ndarray):
+        self.theta_rad = np.ascontiguousarray(theta_rad, dtype=float)
+        self.fitness = np.ascontiguousarray(fitness, dtype=float)
+        nx = KNEE4.nx if settings["formulation"] == FATIGUE else KNEE3.nx
+        self.P = np.zeros((self.theta_rad.size, self.fitness.size, nx, nx))
+        self.failures = 0
+        if settings["terminal_weight"] != "riccati":
+            return
+        for i, theta in enumerate(self.theta_rad):
+            for j, mu in enumerate(self.fitness):
+                try:
+                    self.P[i, j] = linearize(subject, settings, float(theta), float(mu)).P
+                except (ValueError, ArithmeticError, np.linalg.LinAlgError):
+                    self.failures += 1      # (A, B) not stabilisable there: the horizon's cost alone
+
+    def into(self, theta_rad: float, fitness: float, out: np.ndarray) -> None:
+        """Write P at set point ``theta_rad`` and ``fitness`` into ``out`` (nx x nx) in place."""
+        interpolate_table(self.theta_rad, self.fitness, self.P, theta_rad, fitness, out)
+
+
+def set_point_grid(reference_rad: np.ndarray | None) -> np.ndarray:
+    """Return the set points to tabulate P over for a reference (rad): its values if few, else whole degrees.
+
+    Without a reference, every 5 deg of the protocols' target range (-30 to 120 deg).
+    """
+    if reference_rad is None:
+        return np.radians(np.arange(-30.0, 121.0, 5.0))
+    values = np.unique(np.asarray(reference_rad, dtype=float))
+    if values.size <= MAX_EXACT_SET_POINTS:
+        return values
+    deg = np.degrees(values)
+    return np.radians(np.arange(math.floor(deg[0]), math.ceil(deg[-1]) + 1.0, 1.0))
+
+
 class NMPCController:
     """The knee NMPC (see module docstring).
 
@@ -135,11 +198,14 @@ class NMPCController:
         Sample interval in s.
     settings : dict
         Validated settings (:data:`KEYS`).
+    reference_rad : ndarray, optional
+        Every reference angle the controller will be asked to follow (rad, its frame): the
+        terminal weights are tabulated over them (:class:`TerminalWeights`).
     """
 
     name = "nmpc"
 
-    def __init__(self, subject: Subject, dt_s: float, settings: dict):
+    def __init__(self, subject: Subject, dt_s: float, settings: dict, reference_rad: np.ndarray | None = None):
         self.subject = subject
         self.knee: KneeParams = subject.knee
         self.dt_s = dt_s
@@ -147,10 +213,15 @@ class NMPCController:
         self.with_fatigue = settings["formulation"] == FATIGUE
         self.offset_free = bool(settings["offset_free"])
         self.model = KNEE4 if self.with_fatigue else KNEE3
+        self.actuators = self.model.inputs
+        self._u_min, self._u_max = np.array(self.model.u_min, dtype=float), np.array(self.model.u_max, dtype=float)
         options = SolverOptions(horizon_s=settings["horizon_s"], n_grid=settings["grid_points"],
                                 max_iterations=settings["iterations"], line_search=settings["line_search"])
-        Q, R = weights(settings)
-        self.solver = GradientProjectionSolver(self.model, options, np.zeros(1), np.ones(1), Q, R, np.zeros_like(Q))
+        Q, R = weights(settings, self.model.nu)
+        self.solver = GradientProjectionSolver(self.model, options, self._u_min, self._u_max, Q, R, np.zeros_like(Q))
+        fitness = np.linspace(max(subject.fatigue.mu_min, FITNESS_FLOOR), 1.0, FITNESS_POINTS) \
+            if self.with_fatigue else np.ones(1)
+        self.terminal = TerminalWeights(subject, settings, set_point_grid(reference_rad), fitness)
         # The fitness is always estimated (and recorded); only the fatigue formulation predicts with it.
         self.muscle = MuscleEstimator(dt_s, subject.Ta, subject.fatigue)
         self.observer = DisturbanceObserver(self.knee, dt_s, settings["observer_bandwidth_rad_s"])
@@ -158,82 +229,113 @@ class NMPCController:
         self.p = parameter_vector(subject)
         self._x0 = np.zeros(self.model.nx)
         self._x_des = np.zeros(self.model.nx)
-        self._lin_theta = math.nan
         self.estimate_names = ("velocity_rad_s", "activation", "fitness", "disturbance_Nm", "u_des",
                                "solve_ms", "iterations", "cost")
         self._est = (0.0,) * len(self.estimate_names)
         self.infeasible_set_points: list[float] = []
-        self.terminal_weight_failures = 0
-        # Compile the solver and the Jacobians now (a few seconds, once per process), not in the
-        # first samples of a trial, where a realtime loop would miss its deadlines.
-        self.solver.solve(self._x0, self.p, self._x_des, 0.0)
-        self._terminal_weight(0.0, 1.0, 0.0)
-        self.solver.reset(0.0)
-        self.terminal_weight_failures = 0
+        # One whole sample now: whatever compiles or loads at a first call (the solver, the model's
+        # compiled functions the observer calls) does it here, not in the first sample of a trial,
+        # where a realtime loop would miss its deadline.
+        self.update(0.0, 0.0, Reference(0.0), {name: 0.0 for name in self.actuators})
+        self.reset(0.0, 0.0)
 
     def reset(self, t_s: float, theta_rad: float) -> None:
         self.muscle.reset()
         self.observer.reset(theta_rad)
         self.velocity.reset(theta_rad)
-        self.solver.reset(0.0)
-        self._lin_theta = math.nan
+        self.solver.reset()
         self.infeasible_set_points = []
+        self._est = (0.0,) * len(self.estimate_names)
 
-    def _terminal_weight(self, theta_ref: float, fitness: float, tau_d: float) -> None:
-        """Set P of eq. 4.12 at the set point; where the Riccati equation has no solution, no terminal cost."""
-        try:
-            P = linearize(self.subject, self.settings, theta_ref, fitness, tau_d).P
-            self.solver.P = np.ascontiguousarray(P)
-        except (ValueError, ArithmeticError, np.linalg.LinAlgError):
-            # (A, B) not stabilisable there, e.g. a set point the model can't hold: the horizon's
-            # cost alone still gives a sensible, bounded input
-            self.solver.P = np.zeros_like(self.solver.Q)
-            self.terminal_weight_failures += 1
-        self._lin_theta = theta_ref
-
-    def update(self, t_s: float, theta_rad: float, reference: Reference, applied_u: float) -> Command:
-        if not 0.0 <= applied_u <= 1.0:          # NaN included: what the rig applied can't be outside the box
-            applied_u = 0.0 if not applied_u > 0.0 else 1.0
-        a, mu = self.muscle.advance(applied_u)
+    def update(self, t_s: float, theta_rad: float, reference: Reference, applied: Mapping[str, float]) -> Command:
+        a, mu = self.muscle.advance(clip_unit(applied[STIM]))    # NaN or out of the box: what the rig can apply
         if not (plausible_angle(theta_rad) and plausible_reference(reference)):
             # an encoder glitch or a broken reference: stimulate nothing this sample, keep the observer's state
             self._est = (self.observer.velocity, a, mu, self.observer.disturbance_Nm, 0.0, 0.0, 0.0, 0.0)
-            return Command(0.0)
+            return {name: 0.0 for name in self.actuators}
         if self.offset_free:
             velocity, tau_d = self.observer.update(theta_rad, a, mu)
         else:
             velocity, tau_d = self.velocity.update(theta_rad), 0.0
         theta_ref = reference.theta_rad
         mu_model = mu if self.with_fatigue else 1.0      # chapter 4's model: a fresh muscle
-        eq = equilibrium(self.knee, theta_ref, mu_model, tau_d)
-        if not eq.feasible and eq.required > 1.0 and theta_ref not in self.infeasible_set_points:
-            self.infeasible_set_points.append(theta_ref)
-        if not abs(theta_ref - self._lin_theta) <= RELINEARIZE_RAD:
-            self._terminal_weight(theta_ref, mu_model, tau_d)
         p = self.p
+        required = required_activation(theta_ref, mu_model, tau_d, p)
+        a_eq = min(max(required, 0.0), 1.0)
+        if required > 1.0 and theta_ref not in self.infeasible_set_points:
+            self.infeasible_set_points.append(theta_ref)
+        self.terminal.into(theta_ref, mu_model, self.solver.P)
         p[TAU_D] = tau_d
         p[MU_CONST] = 1.0
         x0, x_des = self._x0, self._x_des
         x0[0], x0[1], x0[2] = theta_rad, velocity, a
-        x_des[0], x_des[1], x_des[2] = theta_ref, 0.0, eq.activation
+        x_des[0], x_des[1], x_des[2] = theta_ref, 0.0, a_eq
         if self.with_fatigue:
             x0[3] = x_des[3] = mu
         start = time.perf_counter()
-        stats = self.solver.solve(x0, p, x_des, eq.u)
-        u = float(self.solver.U[0, 0])
+        stats = self.solver.solve(x0, p, x_des, a_eq)
+        first = self.solver.U[0]
+        command = {name: _in_box(float(first[i]), self._u_min[i], self._u_max[i])
+                   for i, name in enumerate(self.actuators)}
         self.solver.shift(self.dt_s)
         solve_ms = (time.perf_counter() - start) * 1e3
-        self._est = (velocity, a, mu, tau_d, eq.u, solve_ms, float(stats.iterations), stats.cost)
-        return Command(clip_unit(u))
+        self._est = (velocity, a, mu, tau_d, a_eq, solve_ms, float(stats.iterations), stats.cost)
+        return command
 
     def estimates(self) -> tuple:
         return self._est
 
+    def warnings(self) -> list[str]:
+        """What the trial should say: set points the model can't hold (more than full activation needed)."""
+        return [f"the model can't hold {math.degrees(theta):.1f} deg (more than full activation needed)"
+                for theta in self.infeasible_set_points]
 
-def build(subject: Subject, dt_s: float, settings: dict) -> NMPCController:
-    """Return the NMPC for a subject file's fitted parameters."""
-    return NMPCController(subject, dt_s, settings)
+
+def _in_box(value: float, lo: float, hi: float) -> float:
+    """``value`` within [lo, hi]; NaN becomes ``lo`` (for stimulation: none)."""
+    if not value > lo:           # also catches NaN
+        return lo
+    return hi if value > hi else value
+
+
+def _check_model(subject: Subject, settings: dict) -> None:
+    """The fatigue formulation predicts with the fatigue model: refuse a subject file without one."""
+    if settings["formulation"] == FATIGUE and subject.fatigue is None:
+        raise InputError(f"subject {subject.id} has no fatigue model, which the NMPC's default formulation "
+                         f"predicts with; identify it (the fatigue step of the identification protocol) or use "
+                         f"--set formulation=chapter4")
+
+
+def build(subject: Subject, dt_s: float, settings: dict, reference_rad: np.ndarray | None = None) -> NMPCController:
+    """Return the NMPC for a subject file's fitted parameters (``reference_rad``: see :class:`NMPCController`)."""
+    _check_model(subject, settings)
+    return NMPCController(subject, dt_s, settings, reference_rad)
+
+
+def describe(subject: Subject, settings: dict, theta_rad: float, subject_path) -> dict:
+    """Return what the NMPC uses at set point ``theta_rad`` (``fesrun controller show``), JSON-ready.
+
+    The equilibrium (and its current by the file's recruitment), the linearisation A, B (eq. 4.13),
+    Q, R, the terminal weight P (eq. 4.12) and the closed-loop poles.
+    """
+    _check_model(subject, settings)
+    lin = linearize(subject, settings, theta_rad)
+    eq = lin.equilibrium
+    s = subject.stimulation
+    at_deg = math.degrees(theta_rad)
+    warnings = []
+    if not eq.feasible:
+        warnings.append(f"the model needs activation {eq.required:.3g} to hold {at_deg:g} deg: "
+                        + ("more than full stimulation" if eq.required > 1 else "the passive leg rests beyond it"))
+    return {
+        "at_deg": at_deg, "state_names": list(lin.state_names),
+        "equilibrium": {"activation": eq.activation, "u": eq.u, "required": eq.required,
+                        "current_mA": float(current_for_stimulation(eq.u, s.threshold_mA, s.saturation_mA))},
+        "x_des": lin.x_des.tolist(), "u_des": lin.u_des, "A": lin.A.tolist(), "B": lin.B.tolist(),
+        "Q": lin.Q.tolist(), "R": lin.R.tolist(), "P": lin.P.tolist(),
+        "poles": [[float(z.real), float(z.imag)] for z in lin.poles], "warnings": warnings,
+    }
 
 
 BUILDERS = {"nmpc": build}
-
+DESCRIBE = {"nmpc": describe}

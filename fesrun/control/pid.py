@@ -18,12 +18,16 @@ controller (Table 3.5 lists the PD trials' fatigue estimate); the control law do
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 
+from ..actuators import QUADRICEPS
 from ..errors import InputError
 from ..models.subject import Subject
 from ..settings import Key
 from .base import Command, Reference, clip_unit, elapsed_intervals, plausible_angle, plausible_reference
 from .estimators import MuscleEstimator, VelocityFilter
+
+STIM = QUADRICEPS.name
 
 
 def muscle_estimator(subject: Subject, dt_s: float) -> MuscleEstimator | None:
@@ -73,6 +77,7 @@ class PIDController:
         self.integral_limit_rad_s = integral_limit_rad_s
         self.velocity = VelocityFilter(dt_s, velocity_cutoff_Hz)
         self.muscle = muscle
+        self.actuators = (STIM,)
         self.estimate_names = ("velocity_rad_s", "activation", "fitness", "error_rad") + (
             ("error_integral_rad_times_s",) if name == "pid" else ())
         self.reset(0.0, 0.0)
@@ -86,22 +91,22 @@ class PIDController:
         self.error_rad = 0.0
         self._t_last: float | None = None
 
-    def update(self, t_s: float, theta_rad: float, reference: Reference, applied_u: float) -> Command:
+    def update(self, t_s: float, theta_rad: float, reference: Reference, applied: Mapping[str, float]) -> Command:
         """Return the stimulation for the interval starting at ``t_s`` (see the module docstring)."""
         if self.muscle is not None:
-            applied = clip_unit(applied_u)     # what the muscle got; NaN counts as none
+            u_applied = clip_unit(applied[STIM])     # what the muscle got; NaN counts as none
             for _ in range(elapsed_intervals(t_s, self._t_last, self.dt_s)):
-                self.muscle.advance(applied)
+                self.muscle.advance(u_applied)
         self._t_last = t_s
         if not (plausible_angle(theta_rad) and plausible_reference(reference)):
-            return Command(0.0)                # no usable angle: stimulate nothing, keep the state
+            return {STIM: 0.0}                 # no usable angle: stimulate nothing, keep the state
         rate = self.velocity.update(theta_rad)
         e = reference.theta_rad - theta_rad
         self.error_rad = e
         pd = self.kp * e + self.kd * (reference.theta_dot_rad_s - rate)
         if self.ki > 0.0:
             self._integrate(e, pd)
-        return Command(clip_unit(pd + self.ki * self.error_integral_rad_times_s))
+        return {STIM: clip_unit(pd + self.ki * self.error_integral_rad_times_s)}
 
     def _integrate(self, e: float, pd: float) -> None:
         """Conditional integration: skip while the output is saturated in the direction ``e`` pushes."""
@@ -119,6 +124,10 @@ class PIDController:
         act, fit = (m.activation, m.fitness) if m is not None else (math.nan, math.nan)
         out = (self.velocity.value, act, fit, self.error_rad)
         return (*out, self.error_integral_rad_times_s) if self.name == "pid" else out
+
+    def warnings(self) -> list[str]:
+        """Nothing to say after a trial."""
+        return []
 
 
 # -- settings and builders -----------------------------------------------------------------------
@@ -153,14 +162,14 @@ def _check_dt(dt_s: float) -> None:
         raise InputError(f"the sample interval must be positive, got {dt_s!r} s")
 
 
-def build_pd(subject: Subject, dt_s: float, settings: dict) -> PIDController:
+def build_pd(subject: Subject, dt_s: float, settings: dict, reference_rad=None) -> PIDController:
     """Build the ``pd`` controller of section 3.5 from validated settings."""
     _check_dt(dt_s)
     return PIDController("pd", dt_s, settings["kp"], 0.0, settings["kd"], settings["velocity_cutoff_Hz"],
                          muscle=muscle_estimator(subject, dt_s))
 
 
-def build_pid(subject: Subject, dt_s: float, settings: dict) -> PIDController:
+def build_pid(subject: Subject, dt_s: float, settings: dict, reference_rad=None) -> PIDController:
     """Build the ``pid`` controller of section 4.3 from validated settings."""
     _check_dt(dt_s)
     return PIDController("pid", dt_s, settings["kp"], settings["ki"], settings["kd"],

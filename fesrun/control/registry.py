@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from importlib import import_module
 from typing import Callable
 
+from ..actuators import QUADRICEPS
 from ..settings import Key
 
 
@@ -28,14 +29,19 @@ class ControllerSpec:
     source : str
         Where in the source it comes from.
     module : str
-        Module (under ``fesrun.control``) holding ``KEYS`` and ``build(subject, dt_s, settings)``;
-        imported only when needed (the NMPC pulls in its compiled solver).
+        Module (under ``fesrun.control``) holding ``KEYS``, ``BUILDERS`` (``build(subject, dt_s, settings,
+        reference_rad=None)``) and, optionally, ``DESCRIBE`` (what ``fesrun controller show`` prints
+        of its model); imported only when needed (the NMPC pulls in its compiled solver).
+    actuators : tuple of str
+        The actuators it drives (:mod:`fesrun.actuators`): a trial on a rig without one of them is
+        refused before anything starts.
     """
 
     name: str
     title: str
     source: str
     module: str
+    actuators: tuple = (QUADRICEPS.name,)
 
     def _module(self):
         return import_module(f"fesrun.control.{self.module}")
@@ -47,8 +53,13 @@ class ControllerSpec:
 
     @property
     def build(self) -> Callable:
-        """``build(subject, dt_s, settings) -> Controller``."""
+        """``build(subject, dt_s, settings, reference_rad=None) -> Controller``."""
         return self._module().BUILDERS[self.name]
+
+    @property
+    def describe(self) -> Callable | None:
+        """``describe(subject, settings, theta_rad, subject_path) -> dict``, or None."""
+        return getattr(self._module(), "DESCRIBE", {}).get(self.name)
 
 
 CONTROLLERS: dict[str, ControllerSpec] = {

@@ -1,41 +1,47 @@
 """A closed-loop trial end to end: validate, run the protocol with a controller on a rig, compute metrics.
 
-The controller only ever sees the subject file's *fitted* parameters and the rig's measurements;
-the simulated plant is the virtual participant's true parameters, so every simulated trial has the
-model mismatch a person gives. Everything a user can get wrong is checked before the stimulator
-starts (exit code 2, nothing stimulated, no results file).
+The controller only ever sees the subject file's *fitted* parameters and the rig's measurements.
+On the simulated rig the plant is the virtual participant's true parameters; what that
+simulation does and doesn't model is in the README ("What the simulator models"). Everything a
+user can get wrong is checked before the stimulator starts (exit code 2, nothing stimulated, no
+results file): the protocol, the controller's settings, that the rig has every actuator the
+controller drives; the plans are compiled and the controllers built (the NMPC's solver
+compiled, its terminal weights tabulated) before the rig is opened. The run is the engine's
+(:func:`fesrun.engine.session.run_session`); each step's kind computes its metrics.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-import numpy as np
-
+from ..control.base import Controller
 from ..control.registry import CONTROLLERS
-from ..errors import DeviceError, InputError, ProtocolFileError, SubjectFileError
-from ..analysis.metrics import (contraction_torque, normalized_torque_time_integral, peak_torque, solve_time_stats,
-                      tracking_metrics)
-from ..models.knee import with_added_mass
-from ..protocol.plans import PlanContext, compile_step
-from ..protocol.schema import Protocol, builtin_protocol, load_protocol
+from ..engine.link import control_link
+from ..engine.runner import ProgressFn
+from ..engine.session import SessionSetup, run_session
+from ..errors import InputError, ProtocolFileError, SubjectFileError
 from ..io.records import StepRecord
-from ..rig import SimRigConfig, StimulationLimits, check_rig, load_rig_config, make_sim_rig
-from ..engine.runner import ControlLink, ProgressFn, Runner
-from .identify import check_folders, check_seed, check_subject_id, guarded_run, run_attrs, run_limits
 from ..io.store import SessionStore
-from ..io.subjects import find_virtual_subject, load_subject, subject_text
-from ..models.subject import Subject
+from ..io.subjects import load_subject, subject_text
 from ..io.yamlio import Document, check_mapping, check_value, load_document
+from ..models.knee import with_added_mass
+from ..models.subject import Subject
+from ..protocol.plans import PlanContext, StepPlan, compile_step
+from ..protocol.schema import Protocol, Step, builtin_protocol, load_protocol
+from ..rig.interfaces import Rig
+from ..rig.kinds import RigInputs
+from ..rig.safety import StimulationLimits
+from .common import (PreparedRig, check_actuators, check_folders, check_seed, check_subject_id, prepare_rig,
+                     run_limits)
 
 DEFAULT_PROTOCOL = "regulation-40"
 
 
 @dataclass
 class PreparedTrial:
-    """Validated inputs of a trial; nothing has run yet."""
+    """Validated inputs of a trial, its plans and its controllers (built); nothing has run yet."""
 
     controller: str
     settings: dict                 # the controller's settings after every layer
@@ -43,13 +49,27 @@ class PreparedTrial:
     subject: Subject               # the fitted model the controller uses
     subject_path: Path
     protocol: Protocol
-    plant: Subject
-    plant_path: Path
-    rig_config: SimRigConfig
+    rig: PreparedRig
     limits: StimulationLimits
     seed: int
     results_dir: Path
     leg: str = ""                  # which leg (RL, LL...), for reports that pair by subject and leg
+    plans: dict = field(default_factory=dict)          # step index -> StepPlan
+    controllers: dict = field(default_factory=dict)    # closed-loop step index -> (Controller, its model Subject)
+
+    @property
+    def plant(self) -> Subject | None:
+        """The virtual participant a simulated rig simulates."""
+        return self.rig.plant
+
+    def setup(self, realtime: bool) -> SessionSetup:
+        """The engine's view of this session."""
+        attrs = {"controller": self.controller, "leg": self.leg, "controller_settings": self.settings,
+                 "controller_settings_source": self.settings_source, "subject_path": str(self.subject_path),
+                 "subject": subject_text(self.subject)}
+        return SessionSetup(self.subject.id, f"trial-{self.controller}", self.protocol, self.rig.description,
+                            RigInputs(self.limits, self.seed, realtime, self.rig.plant), self.rig.plant_path,
+                            self.results_dir, attrs)
 
 
 @dataclass
@@ -63,6 +83,7 @@ class TrialOutcome:
     clamp_counts: dict = field(default_factory=dict)
     stale_marked: list = field(default_factory=list)
     warnings: list = field(default_factory=list)
+    deadlines: dict = field(default_factory=dict)
 
 
 def controller_settings(name: str, subject: Subject, subject_path: Path, protocol: Protocol,
@@ -112,17 +133,8 @@ def controller_settings(name: str, subject: Subject, subject_path: Path, protoco
     return settings, source
 
 
-def prepare_trial(controller: str, subject_id: str, protocol_path: str | Path | None = None,
-                  plant_path: str | Path | None = None, seed: int | None = None, subjects_dir: str | Path = "subjects",
-                  results_dir: str | Path = "results", rig_path: str | Path | None = None,
-                  overrides: dict | None = None, leg: str = "") -> PreparedTrial:
-    """Validate everything a trial needs; raise :class:`InputError` (exit 2) on any problem."""
-    if controller not in CONTROLLERS:
-        raise InputError(f"unknown controller {controller!r}; the controllers are: {', '.join(CONTROLLERS)}")
-    check_subject_id(subject_id)
-    subjects_dir, results_dir = Path(subjects_dir), Path(results_dir)
-    check_folders({"--results": results_dir})
-    seed = check_seed(seed)
+def _subject_file(subject_id: str, subjects_dir: Path) -> tuple[Subject, Path]:
+    """Return the identified subject file of ``subject_id`` (the controller's model)."""
     subject_path = subjects_dir / f"{subject_id}.yaml"
     if not subject_path.is_file():
         raise InputError(f"{subject_path}: no subject file; identify the participant first "
@@ -130,16 +142,30 @@ def prepare_trial(controller: str, subject_id: str, protocol_path: str | Path | 
     subject = load_subject(subject_path, require_model=True)
     if subject.id != subject_id:
         raise InputError(f"{subject_path}: its id is {subject.id!r}, not {subject_id!r}")
-    plant_path = Path(plant_path) if plant_path else find_virtual_subject(subject_id, [subjects_dir])
-    plant = load_subject(plant_path, require_model=True)
-    rig_config = load_rig_config(rig_path)
+    return subject, subject_path
+
+
+def prepare_trial(controller: str, subject_id: str, protocol_path: str | Path | None = None,
+                  plant_path: str | Path | None = None, seed: int | None = None, subjects_dir: str | Path = "subjects",
+                  results_dir: str | Path = "results", rig_path: str | Path | None = None,
+                  overrides: dict | None = None, leg: str = "") -> PreparedTrial:
+    """Validate everything a trial needs, compile its plans and build its controllers.
+
+    Raises :class:`InputError` (exit 2) on any problem: nothing has been opened or stimulated.
+    """
+    if controller not in CONTROLLERS:
+        raise InputError(f"unknown controller {controller!r}; the controllers are: {', '.join(CONTROLLERS)}")
+    spec = CONTROLLERS[controller]
+    check_subject_id(subject_id)
+    subjects_dir, results_dir = Path(subjects_dir), Path(results_dir)
+    check_folders({"--results": results_dir})
+    seed = check_seed(seed)
+    subject, subject_path = _subject_file(subject_id, subjects_dir)
+    rig = prepare_rig(rig_path, subject_id, plant_path, subjects_dir)
+    check_actuators(controller, spec.actuators, rig.description, rig_path)
     protocol = load_protocol(protocol_path or builtin_protocol(DEFAULT_PROTOCOL), known={"recruitment", "model"},
                              purpose="trial")
     settings, source = controller_settings(controller, subject, subject_path, protocol, overrides)
-    if controller == "nmpc" and settings["formulation"] == "fatigue" and subject.fatigue is None:
-        raise InputError(f"{subject_path} has no fatigue model, which the NMPC's default formulation predicts "
-                         f"with; identify it (the fatigue step of the identification protocol) or use "
-                         f"--set formulation=chapter4")
     stim = protocol.stimulation
     have = subject.stimulation
     if (stim["frequency_Hz"], stim["pulse_width_us"]) != (have.frequency_Hz, have.pulse_width_us):
@@ -147,15 +173,35 @@ def prepare_trial(controller: str, subject_id: str, protocol_path: str | Path | 
                          f"{stim['frequency_Hz']:g} Hz but {subject_path} was identified with "
                          f"{have.pulse_width_us:g} us at {have.frequency_Hz:g} Hz: its parameters hold only for "
                          f"that pulse train")
-    limits = run_limits(protocol, have.max_mA, rig_config)
+    limits = run_limits(protocol, have.max_mA, rig.description)
     if have.saturation_mA > limits.max_mA + 1e-9:
         raise InputError(f"{subject_path}: saturation_mA = {have.saturation_mA:g} is above this run's limit of "
                          f"{limits.max_mA:g} mA (protocol {stim['max_mA']:g}, participant {have.max_mA:g}, rig "
-                         f"{rig_config.ceiling_mA:g}); a controller at full stimulation would be clamped")
+                         f"{rig.description.ceiling_mA:g}); a controller at full stimulation would be clamped")
     if leg and not leg.replace("_", "").replace("-", "").isalnum():
         raise InputError(f"--leg {leg!r} may hold only letters, digits, '_' and '-' (e.g. RL, LL)")
-    return PreparedTrial(controller, settings, source, subject, subject_path, protocol, plant, plant_path, rig_config,
-                         limits, seed, results_dir, leg)
+    prepared = PreparedTrial(controller, settings, source, subject, subject_path, protocol, rig, limits, seed,
+                             results_dir, leg)
+    ctx = PlanContext(protocol.sample_rate_Hz, threshold_mA=have.threshold_mA, saturation_mA=have.saturation_mA)
+    for step in protocol.steps:
+        plan = prepared.plans[step.index] = compile_step(step, ctx)
+        if step.spec.closed_loop:
+            prepared.controllers[step.index] = _build_controller(prepared, plan)
+    return prepared
+
+
+def _build_controller(p: PreparedTrial, plan: StepPlan) -> tuple[Controller, Subject]:
+    """Build the trial's controller for one closed-loop step, on the step's model of the subject."""
+    ref = plan.reference
+    model = model_for_step(p.subject, ref.added_mass_kg, ref.model_knows_mass, p.rig.description.lever_m)
+    spec = CONTROLLERS[p.controller]
+    try:
+        controller = spec.build(model, p.protocol.dt_s, p.settings, reference_rad=ref.theta_rad)
+    except (ValueError, ArithmeticError) as exc:
+        if isinstance(exc, InputError):
+            raise
+        raise InputError(f"the {p.controller} controller can't be built for {p.subject_path}: {exc}") from None
+    return controller, model
 
 
 def model_for_step(subject: Subject, added_mass_kg: float, model_knows_mass: bool, lever_m: float) -> Subject:
@@ -163,44 +209,6 @@ def model_for_step(subject: Subject, added_mass_kg: float, model_knows_mass: boo
     if added_mass_kg == 0.0 or not model_knows_mass:
         return subject
     return replace(subject, knee=with_added_mass(subject.knee, added_mass_kg, lever_m))
-
-
-def _closed_loop_metrics(record: StepRecord, windows: dict, estimate_names: tuple) -> dict:
-    cols = record.view()
-    t = cols["t_s"] - cols["t_s"][0]
-    out = tracking_metrics(t, cols["theta_deg"], cols["theta_ref_deg"], cols["applied_mA"], windows)
-    if "fitness" in estimate_names:
-        out["final_fitness"] = float(cols["est_fitness"][-1])
-    if "solve_ms" in estimate_names:
-        iterations = cols["est_iterations"] if "iterations" in estimate_names else None
-        out["solve_ms"] = solve_time_stats(cols["est_solve_ms"][1:], None if iterations is None else iterations[1:])
-    out["clamped_samples"] = int(np.count_nonzero(cols["clamp"]))
-    return out
-
-
-def _contraction_metrics(record: StepRecord, calibration, peaks: dict, normalize_by: str | None) -> dict:
-    cols = record.view()
-    t = cols["t_s"] - cols["t_s"][0]
-    torque = calibration.torque_Nm(cols["force_N"])
-    train_phase = list(record.attrs["phase_names"]).index("train")
-    tt, active = contraction_torque(t, torque, cols["phase"], train_phase)
-    out = {"peak_torque_Nm": peak_torque(active), "torque_time_integral_Nms": float(np.trapezoid(active, tt))}
-    if normalize_by is not None:
-        ref = peaks.get(normalize_by, math.nan)
-        out["normalized_by"] = normalize_by
-        out["ntti_s"] = normalized_torque_time_integral(tt, active, ref)
-    return out
-
-
-def _hang_weight(rig, mass_kg: float) -> None:
-    """Hang (or take off) the step's weight; a rig that can't must not run a weighted step."""
-    add_mass = getattr(rig.fixture, "add_mass", None)
-    if add_mass is None:
-        if mass_kg:
-            raise DeviceError("this rig can't hang a weight on the arm (added_mass_kg); add it by hand and set "
-                              "added_mass_kg: 0 with a model that includes it")
-        return
-    add_mass(mass_kg)
 
 
 def summary_metrics(step_metrics: dict) -> dict:
@@ -214,8 +222,41 @@ def summary_metrics(step_metrics: dict) -> dict:
     return out
 
 
+class TrialExperiment:
+    """The engine's hooks for a trial: the prepared plans, a controller link per closed-loop step, metrics."""
+
+    def __init__(self, prepared: PreparedTrial):
+        self.prepared = prepared
+        self.step_metrics: dict = {}
+        self.by_name: dict = {}        # step name -> metrics, for steps that refer to earlier ones
+        self.warnings: list[str] = []
+        self.summary: dict = {}
+
+    def plan(self, step: Step) -> StepPlan:
+        return self.prepared.plans[step.index]
+
+    def link(self, step: Step, plan: StepPlan, rig: Rig):
+        if not step.spec.closed_loop:
+            return None
+        controller, model = self.prepared.controllers[step.index]
+        return control_link(controller, rig, model)
+
+    def after_step(self, step: Step, plan: StepPlan, record: StepRecord, rig: Rig, store: SessionStore) -> None:
+        if step.spec.closed_loop:
+            controller, _ = self.prepared.controllers[step.index]
+            self.warnings += [f"{step.name}: {w}" for w in controller.warnings()]
+        if step.spec.metrics is None:
+            return
+        metrics = step.spec.metrics(record, plan, rig.calibration, self.by_name)
+        self.step_metrics[record.group] = self.by_name[step.name] = metrics
+
+    def finish(self, rig: Rig, store: SessionStore) -> None:
+        self.summary = summary_metrics(self.step_metrics)
+        store.set_attrs(metrics={"summary": self.summary, "steps": self.step_metrics})
+
+
 def run_trial(prepared: PreparedTrial, realtime: bool = False, progress: ProgressFn | None = None) -> TrialOutcome:
-    """Run a prepared trial on the simulated rig and return its metrics.
+    """Run a prepared trial on its rig and return its metrics.
 
     Raises
     ------
@@ -223,112 +264,37 @@ def run_trial(prepared: PreparedTrial, realtime: bool = False, progress: Progres
         The run stopped (Ctrl-C, a device fault, a controller error); stimulation is off and the
         session file, marked ``aborted``, keeps its samples.
     """
-    p = prepared
-    protocol = p.protocol
-    spec = CONTROLLERS[p.controller]
-    attrs = {**run_attrs(protocol, p.rig_config, p.plant_path, p.plant, p.seed, realtime, p.limits),
-             "controller": p.controller, "leg": p.leg, "controller_settings": p.settings,
-             "controller_settings_source": p.settings_source,
-             "subject_path": str(p.subject_path), "subject": subject_text(p.subject)}
-    stim = protocol.stimulation
-    have = p.subject.stimulation
-    # Controllers are built (and the NMPC's solver compiled) before the rig is even opened.
-    controllers = {}
-    for step in protocol.steps:
-        if step.kind == "closed_loop":
-            model = model_for_step(p.subject, step.params["added_mass_kg"], step.params["model_knows_mass"],
-                                   p.rig_config.lever_m)
-            try:
-                controllers[step.index] = (spec.build(model, protocol.dt_s, p.settings), model.knee.theta_eq)
-            except (ValueError, ArithmeticError) as exc:
-                raise InputError(f"the {p.controller} controller can't be built for {p.subject_path}: {exc}") from None
-    rig = make_sim_rig(p.plant, p.rig_config, p.limits, p.seed, realtime)
-    check_rig(rig)
-    attrs["calibration"] = asdict(rig.calibration)
-    links = {index: ControlLink(controller, rig.calibration, theta_eq, have.threshold_mA, have.saturation_mA)
-             for index, (controller, theta_eq) in controllers.items()}
-    store = SessionStore.create(p.results_dir, p.subject.id, f"trial-{p.controller}", attrs)
-    runner = Runner(rig, store, stim["channel"], stim["pulse_width_us"], protocol.sample_rate_Hz, progress=progress)
-    ctx = PlanContext(protocol.sample_rate_Hz, threshold_mA=have.threshold_mA, saturation_mA=have.saturation_mA)
-    step_metrics: dict = {}
-    peaks: dict = {}
-    warnings: list = []
-    with guarded_run(rig, store):
-        rig.stimulator.start(stim["frequency_Hz"], stim["pulse_width_us"])
-        for step in protocol.steps:
-            plan = compile_step(step, ctx)
-            link = links.get(step.index)
-            if plan.closed_loop:
-                _hang_weight(rig, plan.reference.added_mass_kg)
-            record = runner.run_step(step, plan, link)
-            if plan.closed_loop:
-                _hang_weight(rig, 0.0)
-                metrics = _closed_loop_metrics(record, plan.reference.windows_s, link.controller.estimate_names)
-                infeasible = getattr(link.controller, "infeasible_set_points", [])
-                for theta in infeasible:
-                    warnings.append(f"{step.name}: the model can't hold {math.degrees(theta):.1f} deg "
-                                    f"(more than full activation needed)")
-            elif step.kind == "contraction":
-                metrics = _contraction_metrics(record, rig.calibration, peaks, step.params["normalize_by"])
-                peaks[step.name] = metrics["peak_torque_Nm"]
-            else:
-                continue
-            step_metrics[record.group] = metrics
-        rig.stimulator.stop()
-        summary = summary_metrics(step_metrics)
-        store.set_attrs(metrics={"summary": summary, "steps": step_metrics})
-    store.set_attrs(clamp_counts=rig.stimulator.clamp_counts)
-    store.finish("complete")
-    return TrialOutcome(p, store.path, summary, step_metrics, dict(rig.stimulator.clamp_counts), store.stale_marked,
-                        warnings)
+    experiment = TrialExperiment(prepared)
+    result = run_session(prepared.setup(realtime), experiment, progress)
+    return TrialOutcome(prepared, result.results_path, experiment.summary, experiment.step_metrics,
+                        result.clamp_counts, result.stale_marked, experiment.warnings, result.deadlines)
 
 
 def json_summary(outcome: TrialOutcome) -> dict:
-    """Return the ``--json`` object of a trial (``rms_deg``, ``ssrms_deg``, ``rms_current_mA``, ``results_file``...)."""
+    """Return the ``--json`` object of a trial (``rms_deg``, ``ssrms_deg``, ``control_ms``, ``deadlines``...)."""
     p = outcome.prepared
-    out = {"subject": p.subject.id, "controller": p.controller, "protocol": p.protocol.name,
-           "results_file": str(outcome.results_path), "seed": p.seed, "plant": p.plant.id,
-           **outcome.metrics, "settings": p.settings, "steps": outcome.step_metrics,
-           "clamp_counts": outcome.clamp_counts, "warnings": outcome.warnings}
-    return out
+    return {"subject": p.subject.id, "controller": p.controller, "protocol": p.protocol.name,
+            "results_file": str(outcome.results_path), "seed": p.seed,
+            "plant": p.plant.id if p.plant is not None else None, "simulated": p.rig.simulated,
+            **outcome.metrics, "deadlines": outcome.deadlines, "settings": p.settings, "steps": outcome.step_metrics,
+            "clamp_counts": outcome.clamp_counts, "warnings": outcome.warnings}
 
 
 def describe_controller(controller: str, subject_id: str, at_deg: float = 40.0, protocol_path: str | Path | None = None,
                         subjects_dir: str | Path = "subjects", overrides: dict | None = None) -> dict:
     """Return what a controller will use for a subject (``fesrun controller show``), JSON-ready.
 
-    Always the settings and their sources; for the NMPC also the equilibrium at ``at_deg``, the
-    linearisation A, B (eq. 4.13), Q, R, the terminal weight P (eq. 4.12) and the closed-loop poles.
+    Always the settings and their sources; and what the controller itself tells of its model at
+    the set point ``at_deg`` (the NMPC: the equilibrium, A, B, Q, R, P and the poles).
     """
     check_subject_id(subject_id)
-    subject_path = Path(subjects_dir) / f"{subject_id}.yaml"
-    if not subject_path.is_file():
-        raise InputError(f"{subject_path}: no subject file; identify the participant first "
-                         f"(`fesrun identify {subject_id}`)")
-    subject = load_subject(subject_path, require_model=True)
+    subject, subject_path = _subject_file(subject_id, Path(subjects_dir))
     protocol = load_protocol(protocol_path or builtin_protocol(DEFAULT_PROTOCOL), known={"recruitment", "model"},
                              purpose="trial")
     settings, source = controller_settings(controller, subject, subject_path, protocol, overrides)
     out: dict = {"controller": controller, "subject": subject.id, "subject_file": str(subject_path),
                  "settings": settings, "settings_source": source}
-    if controller == "nmpc":
-        from ..control.nmpc import FATIGUE, linearize
-        if settings["formulation"] == FATIGUE and subject.fatigue is None:
-            raise InputError(f"{subject_path} has no fatigue model; use --set formulation=chapter4")
-        lin = linearize(subject, settings, math.radians(at_deg))
-        eq = lin.equilibrium
-        from ..models import current_for_stimulation
-        s = subject.stimulation
-        warnings = []
-        if not eq.feasible:
-            warnings.append(f"the model needs activation {eq.required:.3g} to hold {at_deg:g} deg: "
-                            + ("more than full stimulation" if eq.required > 1 else "the passive leg rests beyond it"))
-        out["linearization"] = {
-            "at_deg": at_deg, "state_names": list(lin.state_names),
-            "equilibrium": {"activation": eq.activation, "u": eq.u, "required": eq.required,
-                            "current_mA": float(current_for_stimulation(eq.u, s.threshold_mA, s.saturation_mA))},
-            "x_des": lin.x_des.tolist(), "u_des": lin.u_des, "A": lin.A.tolist(), "B": lin.B.tolist(),
-            "Q": lin.Q.tolist(), "R": lin.R.tolist(), "P": lin.P.tolist(),
-            "poles": [[float(z.real), float(z.imag)] for z in lin.poles], "warnings": warnings,
-        }
+    spec = CONTROLLERS[controller]
+    if spec.describe is not None:
+        out["linearization"] = spec.describe(subject, settings, math.radians(at_deg), subject_path)
     return out

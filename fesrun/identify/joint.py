@@ -20,7 +20,8 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from ..errors import FitError
-from ..models import FatigueParams, activation_response, fitness_response, normalized_stimulation
+from ..models import FatigueParams
+from ..models.fatigue import activation_and_fitness
 from .fatigue import FATIGUE_BOUNDS
 from .result import FitResult, rms, warn_at_bounds
 
@@ -49,18 +50,6 @@ class IsometricRecord:
     index: np.ndarray
     active_torque_Nm: np.ndarray
     knee_rad: float
-
-
-def activation_and_fitness(t_s: np.ndarray, applied_mA: np.ndarray, threshold_mA: float, saturation_mA: float,
-                           Ta: float, fatigue: FatigueParams) -> tuple[np.ndarray, np.ndarray]:
-    """Return activation and fitness at each sample of a timeline, from a rested start (eq. 2.7, 2.6, 3.6).
-
-    ``t_s`` in s and ``applied_mA`` in mA, each current held until the next sample.
-    """
-    dt = np.diff(t_s, append=t_s[-1])
-    u = normalized_stimulation(applied_mA, threshold_mA, saturation_mA)
-    a, a_mean = activation_response(u, dt, Ta)
-    return a, fitness_response(a_mean, dt, fatigue)
 
 
 def fit_isometric_joint(t_s, applied_mA, records: list[IsometricRecord], init: dict,

@@ -26,12 +26,10 @@ from ..models import FatigueParams, LegParams
 from ..models.knee import rest_angle, static_stimulation_for_angle
 from ..protocol.plans import PlanContext
 from ..models.subject import Stimulation, Subject
-from .fatigue import fit_fatigue_ode, fit_fatigue_split
-from .isometric import contractions, fit_activation, fit_torque_length
-from .joint import SHARED, IsometricRecord, activation_and_fitness, fit_isometric_joint
-from .passive import fit_passive, hold_points
-from .pendulum import fit_pendulum, swings
-from .recruitment import fit_recruitment, settled_lead, train_torques
+from .isometric import contractions, fit_torque_length
+from ..models.fatigue import activation_and_fitness
+from .joint import SHARED, IsometricRecord, fit_isometric_joint
+from .recruitment import settled_lead
 from .response import knee_from_groups
 from .result import FitResult
 from .sinusoid import fit_torque_velocity
@@ -133,16 +131,18 @@ class Identification:
             known.add("model")
         return known
 
-    def _passive(self) -> dict:
+    def passive(self) -> dict:
+        """Test 2's values (``mgl``, ``d1``, ``phi0``, ``d3..d6``)."""
         return {k: self.values[k] for k in ("mgl", "d1", "phi0", "d3", "d4", "d5", "d6")}
 
-    def _torque_length(self) -> dict:
+    def torque_length(self) -> dict:
+        """Test 3's torque-length values (``c0..c2``)."""
         return {k: self.values[k] for k in ("c0", "c1", "c2")}
 
     def hold_stimulation(self, phi_rad: float) -> float:
         """Return the normalised stimulation that holds the leg still at ``phi_rad``, by the model so far."""
-        return float(static_stimulation_for_angle(phi_rad, knee_from_groups(self._passive(), 1.0, 0.0,
-                                                                             self._torque_length())))
+        return float(static_stimulation_for_angle(phi_rad, knee_from_groups(self.passive(), 1.0, 0.0,
+                                                                             self.torque_length())))
 
     def plan_context(self, sample_rate_Hz: float) -> PlanContext:
         """Return what the next step's plan may use."""
@@ -152,75 +152,55 @@ class Identification:
                            saturation_mA=v.get("saturation_mA"),
                            hold_stimulation=self.hold_stimulation if model else None)
 
-    # -- pass 1 --------------------------------------------------------------------------------
-    def add_step(self, step: StepSamples) -> list[FitResult]:
-        """Record a finished step and run its fit(s); return the new fits."""
+    # -- pass 1: each step's kind fits it (fesrun.protocol.steps), with these ------------------
+    def add_step(self, step: StepSamples, fit=None) -> list[FitResult]:
+        """Record a finished step and run its kind's fit hook ``fit(identification, step)``; return the new fits."""
         self.steps.append(step)
-        fit = getattr(self, f"_fit_{step.kind}", None)
-        return fit(step) if fit is not None else []
+        return fit(self, step) if fit is not None else []
 
-    def _require(self, step: StepSamples, *names: str) -> None:
+    def require(self, step: StepSamples, *names: str) -> None:
+        """Raise :class:`FitError` unless every value in ``names`` is identified (by an earlier step or the file)."""
         missing = [n for n in names if n not in self.values]
         if missing:
             groups = sorted({GROUP_OF[n] for n in missing})
             raise FitError(f"step {step.group} ({step.kind}) needs {', '.join(groups)} identified first "
                            f"(by an earlier step or the subject file)")
 
-    def _accept(self, fit: FitResult, step: StepSamples | list) -> FitResult:
+    def accept(self, fit: FitResult, step: StepSamples | list) -> FitResult:
+        """Put ``fit`` in force for its group, made from ``step`` (or a list of steps); return it."""
         steps = step if isinstance(step, list) else [step]
         fit.steps = tuple(s.group for s in steps)
         self.fits[fit.group] = fit
         self.values.update(fit.params)
         return fit
 
-    def _fit_threshold_ramp(self, step: StepSamples) -> list[FitResult]:
-        torques, _, noise, windows = train_torques(step.t_s, step.torque_Nm, step.segment, step.phase,
-                                                   step.phase_names, step.params["average_last_s"])
-        currents = np.array([np.mean(step.applied_mA[w]) for w in windows])
-        fit = fit_recruitment(currents, torques, noise)
-        fit.extra["knee_deg"] = step.params["knee_deg"]
-        return [self._accept(fit, step)]
-
-    def _fit_push_pull(self, step: StepSamples) -> list[FitResult]:
-        angles, torques = hold_points(step.knee_rad, step.torque_Nm, step.segment, step.phase, step.phase_names)
-        return [self._accept(fit_passive(angles, torques), step)]
-
-    def _fit_isometric(self, step: StepSamples) -> list[FitResult]:
-        self._require(step, "threshold_mA", "saturation_mA")
-        parts = contractions(step.knee_rad, step.torque_Nm, step.segment, step.phase, step.phase_names)
-        act = fit_activation(step.t_s, step.applied_mA, step.torque_Nm, parts, self.values["threshold_mA"],
-                             self.values["saturation_mA"])
-        tl = fit_torque_length(act.extra["knee_rad"], act.extra["amplitudes_Nm"])
-        return [self._accept(act, step), self._accept(tl, step)]
-
-    def _fit_pendulum(self, step: StepSamples) -> list[FitResult]:
-        self._require(step, "mgl", "d1")
-        drops = swings(step.t_s, step.knee_rad, step.segment, step.phase, step.phase_names)
-        fit = fit_pendulum(drops, self._passive())
-        tail = np.concatenate([phi[t > t[-1] - 1.0] for t, phi in drops])
-        fit.extra["rest_knee_deg_measured"] = float(np.degrees(np.mean(tail)))
-        return [self._accept(fit, step)]
-
-    def _leg(self, with_fatigue: bool) -> LegParams:
+    def leg(self, with_fatigue: bool) -> LegParams:
+        """Return the leg identified so far (Tests 1-5), with the fatigue model if asked."""
         v = self.values
-        knee = knee_from_groups(self._passive(), v["alpha"], v["d2"], self._torque_length(), v.get("c3", 0.0))
+        knee = knee_from_groups(self.passive(), v["alpha"], v["d2"], self.torque_length(), v.get("c3", 0.0))
         fatigue = FatigueParams(v["T_f"], v["T_r"], v["mu_min"]) if with_fatigue else None
         return LegParams(knee=knee, Ta=v["Ta"], fatigue=fatigue)
 
-    def _fit_sinusoid(self, step: StepSamples, mu0: float = 1.0, with_fatigue: bool = False) -> list[FitResult]:
-        self._require(step, "threshold_mA", "saturation_mA", "mgl", "c0", "Ta", "alpha", "d2")
+    def fit_torque_velocity(self, step: StepSamples, mu0: float = 1.0, with_fatigue: bool = False) -> list[FitResult]:
+        """Test 5: fit ``c3`` by simulating the leg identified so far against a sinusoid step's free response.
+
+        Pass 1 assumes a rested muscle; pass 2 starts from the session's fitness ``mu0`` and
+        simulates the fatigue model too.
+        """
+        self.require(step, "threshold_mA", "saturation_mA", "mgl", "c0", "Ta", "alpha", "d2")
         stim = step.mask("stimulate")
         settle = np.flatnonzero(step.mask("settle"))
         last = settle[step.t_s[settle] > step.t_s[settle[-1]] - 0.5] if settle.size else []
         rate = float(np.polyfit(step.t_s[last], step.knee_rad[last], 1)[0]) if len(last) > 3 else 0.0
         fit = fit_torque_velocity(step.t_s[stim], step.knee_rad[stim], step.applied_mA[stim],
-                                  self._leg(with_fatigue), self.values["threshold_mA"], self.values["saturation_mA"],
+                                  self.leg(with_fatigue), self.values["threshold_mA"], self.values["saturation_mA"],
                                   phi_dot0_rad_s=rate, mu0=mu0)
         if with_fatigue:
             fit.method += ", with the fatigue model"
-        return [self._accept(fit, step)]
+        return [self.accept(fit, step)]
 
-    def _fatigue_inputs(self, step: StepSamples):
+    def fatigue_inputs(self, step: StepSamples):
+        """Return the session's timeline (s, mA), the step's indices into it and its torque above baseline (N m)."""
         timeline_t, timeline_i, offsets = self.timeline()
         start = offsets[self.steps.index(step)]
         idx = start + np.arange(step.t_s.size)
@@ -228,18 +208,6 @@ class Identification:
         settle = settle[step.t_s[settle] > step.t_s[settle[-1]] - 1.0]
         baseline = float(np.mean(step.torque_Nm[settle]))
         return timeline_t, timeline_i, idx, step.torque_Nm - baseline
-
-    def _fit_fatigue(self, step: StepSamples) -> list[FitResult]:
-        self._require(step, "threshold_mA", "saturation_mA", "Ta")
-        t, current, idx, active = self._fatigue_inputs(step)
-        split = fit_fatigue_split(step.t_s, active, step.phase, step.phase_names, step.segment)
-        split.steps = (step.group,)
-        self.alternatives["fatigue"] = split
-        init = FatigueParams(**split.params)         # biased, but a good start
-        fit = fit_fatigue_ode(t, current, idx, active, self.values["threshold_mA"], self.values["saturation_mA"],
-                              self.values["Ta"], init=init)
-        fit.extra["split_fit"] = {k: float(v) for k, v in split.params.items()}
-        return [self._accept(fit, step)]
 
     # -- the session's timeline and fitness ----------------------------------------------------
     def timeline(self) -> tuple[np.ndarray, np.ndarray, list[int]]:
@@ -288,7 +256,7 @@ class Identification:
             for i, c in enumerate(contractions(iso.knee_rad, iso.torque_Nm, iso.segment, iso.phase, iso.phase_names)):
                 records.append(IsometricRecord(f"contraction_{i}", off + c.index, iso.torque_Nm[c.index] - c.baseline_Nm,
                                                c.knee_rad))
-        _, _, idx, active = self._fatigue_inputs(fatigue_step)
+        _, _, idx, active = self.fatigue_inputs(fatigue_step)
         settle_end = np.flatnonzero(fatigue_step.mask("settle"))[-1]
         keep = fatigue_step.t_s >= fatigue_step.t_s[settle_end] - 0.5     # from the last 0.5 s of baseline
         records.append(IsometricRecord("fatigue", idx[keep], active[keep],
@@ -321,31 +289,31 @@ class Identification:
                             rec_rms["ramp"], "N m", method, extra={**old.extra, "peak_torque_Nm": amps["ramp"]})
             if fit.params["saturation_mA"] >= max(old.extra["currents_mA"]) - 0.5:
                 fit.warnings.append("saturation is at the top of the ramp: the true saturation may be higher")
-            self._accept(fit, ramp)
+            self.accept(fit, ramp)
         if iso is not None:
             names = [n for n in amps if n.startswith("contraction_")]
             normalised = float(np.sqrt(np.mean([(rec_rms[n] / amps[n]) ** 2 for n in names])))
-            self._accept(FitResult("activation", {"Ta": joint.params["Ta"]}, normalised, "", method), iso)
+            self.accept(FitResult("activation", {"Ta": joint.params["Ta"]}, normalised, "", method), iso)
             tl = fit_torque_length([joint.extra["knee_rad"][n] for n in names], [amps[n] for n in names])
             tl.method = "pass 2: " + tl.method + " of the joint fit's amplitudes"
-            self._accept(tl, iso)
+            self.accept(tl, iso)
         fat = FitResult("fatigue", {k: joint.params[k] for k in ("T_f", "T_r", "mu_min")}, rec_rms["fatigue"], "N m",
                         method, extra={**self.fits["fatigue"].extra, "peak_torque_Nm": amps["fatigue"]})
-        self._accept(fat, steps)
+        self.accept(fat, steps)
         for group in ("activation", "fatigue"):          # the joint fit's warnings, to the group they concern
             if group in self.fits:
                 names = self.fits[group].params
                 self.fits[group].warnings += [w for w in joint.warnings if w.split(" ", 1)[0] in names]
         if sine is not None:
             mu0 = float(self.session_fitness()[self.steps.index(sine)][sine.mask("stimulate")][0])
-            self._fit_sinusoid(sine, mu0=mu0, with_fatigue=True)
+            self.fit_torque_velocity(sine, mu0=mu0, with_fatigue=True)
         return [f for g, f in self.fits.items() if g in ("recruitment", "activation", "torque_length", "fatigue",
                                                         "torque_velocity")]
 
     # -- the result ------------------------------------------------------------------------------
     def rest_angle_rad(self) -> float:
         """Return the anatomical angle where the identified relaxed leg rests (gravity = passive)."""
-        phi = rest_angle(knee_from_groups(self._passive(), 1.0, 0.0))
+        phi = rest_angle(knee_from_groups(self.passive(), 1.0, 0.0))
         if phi is None:
             raise FitError("the identified passive torque has no rest angle between -17 and 149 deg")
         return phi
@@ -359,7 +327,7 @@ class Identification:
         v = self.values
         knee = None
         if self.has("mgl", "d1", "phi0", "d3", "d4", "d5", "d6", "c0", "c1", "c2", "alpha", "d2", "c3"):
-            knee = knee_from_groups(self._passive(), v["alpha"], v["d2"], self._torque_length(), v["c3"],
+            knee = knee_from_groups(self.passive(), v["alpha"], v["d2"], self.torque_length(), v["c3"],
                                     theta_eq=math.pi / 2 - self.rest_angle_rad())
         elif self.base is not None:
             knee = self.base.knee

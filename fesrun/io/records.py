@@ -22,6 +22,8 @@ COLUMNS: dict[str, tuple] = {
     "lock_knee_deg": (np.float32, "deg", "angle the arm was locked at; NaN when free"),
     "segment": (np.int16, "", "train/hold/drop index within the step; -1 none"),
     "phase": (np.int8, "", "index into the step's phase_names attribute"),
+    "late_ms": (np.float32, "ms", "how late this sample started: the previous sample's work overran its "
+                                  "interval by this much (0: on time)"),
 }
 # Derived columns the writer adds from raw ones and the rig's calibration.
 DERIVED: dict[str, tuple] = {
@@ -69,7 +71,8 @@ class StepRecord:
         """Every raw column's ``(dtype, unit, meaning)``: :data:`COLUMNS` then ``extra``."""
         return {**COLUMNS, **self.extra}
 
-    def append(self, t_s, command_mA, applied_mA, clamp, encoder_counts, force_N, lock_knee_deg, segment, phase):
+    def append(self, t_s, command_mA, applied_mA, clamp, encoder_counts, force_N, lock_knee_deg, segment, phase,
+               late_ms=0.0):
         """Add one sample (called once per sample by the control loop)."""
         i = self.filled
         if i >= self.capacity:
@@ -84,6 +87,7 @@ class StepRecord:
         c["lock_knee_deg"][i] = lock_knee_deg
         c["segment"][i] = segment
         c["phase"][i] = phase
+        c["late_ms"][i] = late_ms
         self.filled = i + 1
 
     def _grow(self):

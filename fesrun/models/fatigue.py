@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .activation import activation_response, normalized_stimulation
 from .knee import ArrayLike
 from .recurrence import solve_linear_recurrence
 
@@ -70,3 +71,15 @@ def fitness_response(a_mean: np.ndarray, dt_s: ArrayLike, p: FatigueParams, mu0:
     log_decay = -lam * dt
     mu, _ = solve_linear_recurrence(log_decay, mu_star * (1.0 - np.exp(log_decay)), mu0)
     return mu
+
+
+def activation_and_fitness(t_s: np.ndarray, applied_mA: np.ndarray, threshold_mA: float, saturation_mA: float,
+                           Ta: float, fatigue: FatigueParams) -> tuple[np.ndarray, np.ndarray]:
+    """Return activation and fitness at each sample of a timeline, from a rested start (eq. 2.7, 2.6, 3.6).
+
+    ``t_s`` in s and ``applied_mA`` in mA, each current held until the next sample.
+    """
+    dt = np.diff(t_s, append=t_s[-1])
+    u = normalized_stimulation(applied_mA, threshold_mA, saturation_mA)
+    a, a_mean = activation_response(u, dt, Ta)
+    return a, fitness_response(a_mean, dt, fatigue)

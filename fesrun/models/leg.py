@@ -22,7 +22,6 @@ Everything here calls the model's one compiled definition, :mod:`fesrun.models.c
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from functools import cached_property
 

@@ -10,13 +10,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
 from ..errors import InputError
-from ..models import current_for_stimulation
-from .schema import Protocol, Step
+
+if TYPE_CHECKING:
+    from .schema import Protocol, Step
 
 FREE = math.nan
 
@@ -109,29 +110,59 @@ class StepPlan:
         return self.n / sample_rate_Hz
 
 
-class _Builder:
+class PlanBuilder:
+    """Collects a step's samples, part by part, as its kind's ``compile`` adds them.
+
+    Parameters
+    ----------
+    rate : float
+        Sample rate in Hz.
+    phase_names : tuple of str
+        The kind's phases; :meth:`add` names one of them.
+
+    Attributes
+    ----------
+    reference : ReferencePlan or None
+        A closed-loop kind sets what its controller follows.
+    """
+
     def __init__(self, rate: float, phase_names: tuple):
         self.rate = rate
         self.phase_names = phase_names
         self.parts: list[tuple] = []
+        self.reference: ReferencePlan | None = None
 
     def samples(self, duration_s: float) -> int:
+        """Return how many samples ``duration_s`` takes."""
         return int(round(duration_s * self.rate))
 
-    def add(self, duration_s: float, phase: str, current_mA=0.0, lock_rad: float = FREE, segment: int = -1):
+    def add(self, duration_s: float, phase: str, current_mA=0.0, lock_rad: float = FREE, segment: int = -1) -> None:
+        """Add ``duration_s`` of samples: a current (mA, a value or one per sample), the arm's lock angle, labels."""
         n = self.samples(duration_s)
         current = np.broadcast_to(np.asarray(current_mA, dtype=float), (n,)) if np.ndim(current_mA) == 0 \
             else np.asarray(current_mA, dtype=float)
         self.parts.append((current, np.full(n, lock_rad), np.full(n, segment, dtype=np.int16),
                            np.full(n, self.phase_names.index(phase), dtype=np.int8)))
 
-    def build(self, notes: dict, reference: ReferencePlan | None = None) -> StepPlan:
+    def add_controlled(self, n: int, segment: np.ndarray, phase: str) -> None:
+        """Add ``n`` samples whose current a controller decides (NaN in the plan), the leg free."""
+        self.parts.append((np.full(n, np.nan), np.full(n, FREE), np.asarray(segment, dtype=np.int16),
+                           np.full(n, self.phase_names.index(phase), dtype=np.int8)))
+
+    def build(self, notes: dict) -> StepPlan:
+        """Return the plan of everything added."""
+        if not self.parts:
+            empty = (np.zeros(0), np.zeros(0), np.zeros(0, np.int16), np.zeros(0, np.int8))
+            return StepPlan(*empty, self.phase_names, notes, self.reference)
         cols = [np.concatenate([p[i] for p in self.parts]) for i in range(4)]
-        return StepPlan(cols[0], cols[1], cols[2], cols[3], self.phase_names, notes, reference)
+        return StepPlan(cols[0], cols[1], cols[2], cols[3], self.phase_names, notes, self.reference)
 
 
-def _level(value, ctx: PlanContext, dry: bool) -> float:
-    """Resolve ``current_mA`` (a number or a level name) to mA."""
+def resolve_level(value, ctx: PlanContext, dry: bool) -> float:
+    """Resolve a ``current_mA`` setting (a number or a level name, ``saturation``/``threshold``) to mA.
+
+    With ``dry`` an unknown level is NaN; otherwise it raises :class:`InputError`.
+    """
     if not isinstance(value, str):
         return float(value)
     known = ctx.saturation_mA if value == "saturation" else ctx.threshold_mA
@@ -142,196 +173,15 @@ def _level(value, ctx: PlanContext, dry: bool) -> float:
     return float(known)
 
 
-def _threshold_ramp(p: dict, b: _Builder, ctx, dry) -> dict:
-    lock = math.radians(p["knee_deg"])
-    currents = np.linspace(p["first_mA"], p["last_mA"], p["count"])
-    b.add(p["lead_s"], "lead", 0.0, lock)
-    for i, current in enumerate(currents):
-        b.add(p["train_s"], "train", current, lock, i)
-        b.add(p["rest_s"], "rest", 0.0, lock, i)
-    return {"currents_mA": currents.tolist()}
-
-
-def _push_pull(p: dict, b: _Builder, ctx, dry) -> dict:
-    for i, angle in enumerate(p["knee_deg"]):
-        lock = math.radians(angle)
-        b.add(p["settle_s"], "settle", 0.0, lock, i)
-        b.add(p["hold_s"], "hold", 0.0, lock, i)
-    return {}
-
-
-def _isometric(p: dict, b: _Builder, ctx, dry) -> dict:
-    current = _level(p["current_mA"], ctx, dry)
-    for i, angle in enumerate(p["knee_deg"]):
-        lock = math.radians(angle)
-        b.add(p["settle_s"], "settle", 0.0, lock, i)
-        b.add(p["baseline_s"], "baseline", 0.0, lock, i)
-        b.add(p["train_s"], "train", current, lock, i)
-        b.add(p["rest_s"], "rest", 0.0, lock, i)
-    return {"current_mA": current}
-
-
-def _pendulum(p: dict, b: _Builder, ctx, dry) -> dict:
-    lock = math.radians(p["release_knee_deg"])
-    for i in range(p["drops"]):
-        b.add(p["hold_s"], "hold", 0.0, lock, i)
-        b.add(p["record_s"], "swing", 0.0, FREE, i)
-    return {}
-
-
-def _sinusoid(p: dict, b: _Builder, ctx, dry) -> dict:
-    b.add(p["settle_s"], "settle", 0.0, FREE)
-    n = b.samples(p["period_s"] * p["periods"])
-    t = np.arange(n) / b.rate
-    shape = sinusoid_shape(t, p["period_s"])
-    notes: dict = {}
-    if p["current_mA"] is not None:
-        low, high = p["current_mA"]
-        current = low + (high - low) * shape
-        notes.update(low_mA=low, high_mA=high)
-    elif dry or ctx.hold_stimulation is None or ctx.threshold_mA is None or ctx.saturation_mA is None:
-        if not dry:
-            raise InputError("the sinusoid needs the model identified so far, or current_mA: [low, high]")
-        current = np.full(n, math.nan)
-    else:
-        extended, flexed = (math.radians(v) for v in p["range_deg"])
-        u_low = ctx.hold_stimulation(flexed)       # least stimulation: the flexed end of the range
-        u_high = ctx.hold_stimulation(extended)
-        notes.update(u_low_planned=float(u_low), u_high_planned=float(u_high))
-        u_low, u_high = float(np.clip(u_low, 0.0, 1.0)), float(np.clip(u_high, 0.0, 1.0))
-        u = u_low + (u_high - u_low) * shape
-        current = current_for_stimulation(u, ctx.threshold_mA, ctx.saturation_mA)
-        notes.update(u_low=u_low, u_high=u_high, low_mA=float(current.min()), high_mA=float(current.max()))
-    b.add(p["period_s"] * p["periods"], "stimulate", current, FREE, 0)
-    return notes
-
-
-def sinusoid_shape(t_s: np.ndarray, period_s: float) -> np.ndarray:
-    """Return Test 5's stimulation shape, 0 -> 1 -> 0 once per period (a raised cosine), at times ``t_s``."""
-    return 0.5 * (1.0 - np.cos(2.0 * math.pi * np.asarray(t_s) / period_s))
-
-
-def _fatigue(p: dict, b: _Builder, ctx, dry) -> dict:
-    current = _level(p["current_mA"], ctx, dry)
-    lock = math.radians(p["knee_deg"])
-    b.add(p["settle_s"], "settle", 0.0, lock)
-    train = 0
-    for _ in range(p["potentiation_trains"]):
-        b.add(p["potentiation_train_s"], "potentiation_train", current, lock, train)
-        b.add(p["potentiation_rest_s"], "potentiation_rest", 0.0, lock, train)
-        train += 1
-    b.add(p["fatigue_s"], "fatigue_train", current, lock, train)
-    train += 1
-    for _ in range(p["recovery_trains"]):
-        b.add(p["recovery_train_s"], "recovery_train", current, lock, train)
-        b.add(p["recovery_every_s"] - p["recovery_train_s"], "recovery_rest", 0.0, lock, train)
-        train += 1
-    return {"current_mA": current}
-
-
-def _contraction(p: dict, b: _Builder, ctx, dry) -> dict:
-    current = _level(p["current_mA"], ctx, dry)
-    lock = math.radians(p["knee_deg"])
-    b.add(p["settle_s"], "settle", 0.0, lock)
-    b.add(p["duration_s"], "train", current, lock, 0)
-    return {"current_mA": current}
-
-
-def _closed_loop(p: dict, b: _Builder, ctx, dry) -> dict:
-    """The controller decides the current (NaN in the plan); the plan carries its reference."""
-    n = b.samples(p["duration_s"])
-    t = np.arange(n) / b.rate
-    segment = np.zeros(n, dtype=np.int16)
-    if p["sinusoid"] is not None:
-        sine = p["sinusoid"]
-        low, high = math.radians(sine["low_deg"]), math.radians(sine["high_deg"])
-        w = 2.0 * math.pi / sine["period_s"]
-        half = 0.5 * (high - low)
-        theta = low + half * (1.0 - np.cos(w * t))
-        theta_dot = half * w * np.sin(w * t)
-        theta_ddot = half * w * w * np.cos(w * t)
-        segment = (t // sine["period_s"]).astype(np.int16)
-        first_two = min(2.0 * sine["period_s"], p["duration_s"])
-        windows = {"transient": (0.0, first_two), "ssrms": (first_two, p["duration_s"])}
-    else:
-        points = p["set_points"]
-        theta = np.zeros(n)
-        for i, (start, deg) in enumerate(points):
-            at = t >= start - 1e-9
-            theta[at] = math.radians(deg)
-            segment[at] = i
-        theta_dot = theta_ddot = np.zeros(n)
-        windows = _set_point_windows(points, p["duration_s"])
-    if p["ssrms_s"] is not None:
-        windows["ssrms"] = tuple(p["ssrms_s"])
-    if p["transient_s"] is not None:
-        windows["transient"] = tuple(p["transient_s"])
-    disturbance = np.zeros(n)
-    for pulse in p["disturbances"]:
-        disturbance[(t >= pulse["at_s"] - 1e-9) & (t < pulse["at_s"] + pulse["duration_s"] - 1e-9)] += pulse["torque_Nm"]
-    b.parts.append((np.full(n, np.nan), np.full(n, FREE), segment, np.zeros(n, dtype=np.int8)))
-    reference = ReferencePlan(theta, theta_dot, theta_ddot, disturbance, p["added_mass_kg"], p["model_knows_mass"],
-                              windows)
-    return {"windows_s": {k: list(v) for k, v in windows.items()}}, reference
-
-
-SETTLE_S = 5.0   # Tables 4.1-4.3: the transient lasts about 5 s after a set-point change
-
-
-def _set_point_windows(points: list, duration_s: float) -> dict:
-    """Metric windows of a set-point trial (Tables 4.1 and 4.2).
-
-    ``transient``: the 5 s after the first change; ``ssrms``: 5 s after the last change to the end;
-    and per set point held long enough, ``ssrms_<i>`` from 5 s after it starts to its end and
-    ``transient_<i>`` over its first 5 s.
-    """
-    windows: dict = {}
-    changes = [(t, deg) for i, (t, deg) in enumerate(points) if i > 0 or deg != 0.0]
-    ends = [t for t, _ in points[1:]] + [duration_s]
-    for i, ((start, deg), end) in enumerate(zip(points, ends)):
-        if (deg == 0.0 and i == 0) or len(changes) < 2:     # one change: the overall windows say it all
-            continue
-        windows[f"transient_{i}"] = (start, min(start + SETTLE_S, end))
-        if end - start > SETTLE_S:
-            windows[f"ssrms_{i}"] = (start + SETTLE_S, end)
-    first = changes[0][0] if changes else 0.0
-    last = changes[-1][0] if changes else 0.0
-    windows["transient"] = (first, min(first + SETTLE_S, duration_s))
-    windows["ssrms"] = (last + SETTLE_S, duration_s) if last + SETTLE_S < duration_s else (last, duration_s)
-    return windows
-
-
-def _rest(p: dict, b: _Builder, ctx, dry) -> dict:
-    lock = FREE if p["knee_deg"] is None else math.radians(p["knee_deg"])
-    b.add(p["duration_s"], "rest", 0.0, lock)
-    return {}
-
-
-_COMPILERS = {
-    "threshold_ramp": (_threshold_ramp, ("lead", "train", "rest")),
-    "push_pull": (_push_pull, ("settle", "hold")),
-    "isometric": (_isometric, ("settle", "baseline", "train", "rest")),
-    "pendulum": (_pendulum, ("hold", "swing")),
-    "sinusoid": (_sinusoid, ("settle", "stimulate")),
-    "fatigue": (_fatigue, ("settle", "potentiation_train", "potentiation_rest", "fatigue_train",
-                           "recovery_train", "recovery_rest")),
-    "rest": (_rest, ("rest",)),
-    "contraction": (_contraction, ("settle", "train")),
-    "closed_loop": (_closed_loop, ("control",)),
-}
-
-
 def compile_step(step: Step, ctx: PlanContext, dry: bool = False) -> StepPlan:
-    """Return the sampled plan of ``step``.
+    """Return the sampled plan of ``step``, by its kind's ``compile``.
 
     With ``dry`` (``fesrun protocol check``), values that only a run can know (an identified
     level, the sinusoid's amplitude) become ``NaN`` instead of raising.
     """
-    compiler, phases = _COMPILERS[step.kind]
-    b = _Builder(ctx.sample_rate_Hz, phases)
-    out = compiler(step.params, b, ctx, dry)
-    notes, reference = out if isinstance(out, tuple) else (out, None)
-    return b.build(notes, reference)
+    b = PlanBuilder(ctx.sample_rate_Hz, step.spec.phases)
+    notes = step.spec.compile(step.params, b, ctx, dry)
+    return b.build(notes)
 
 
 @dataclass(frozen=True)
@@ -358,7 +208,6 @@ class ProtocolSummary:
 
 def summarize(protocol: Protocol) -> ProtocolSummary:
     """Return the dry-run summary of ``protocol`` (nothing runs)."""
-    from .schema import STEP_KINDS
     ctx = PlanContext(protocol.sample_rate_Hz)
     lines, total, peaks, symbolic = [], 0.0, [0.0], set()
     for step in protocol.steps:
@@ -379,7 +228,7 @@ def summarize(protocol: Protocol) -> ProtocolSummary:
             text = f"{peak:g} mA" if peak > 0 else "-"
         peaks.append(peak)
         total += duration
-        lines.append(StepSummary(step.index, step.name, step.kind, STEP_KINDS[step.kind]["test"], duration, text))
+        lines.append(StepSummary(step.index, step.name, step.kind, step.spec.source, duration, text))
     overall = max(peaks)
     peak_text = f"{overall:g} mA"
     if symbolic:

@@ -1,12 +1,11 @@
-"""Settings of the simulated rig, from a YAML file (``--rig FILE``) or the defaults."""
+"""The simulated rig's description: its settings (``kind: sim`` in a rig file, or the defaults)."""
 
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
-from pathlib import Path
+from typing import ClassVar
 
-from ..errors import RigConfigError
-from ..io.yamlio import check_mapping, load_document
+from ..actuators import QUADRICEPS
 from ..settings import Key
 
 
@@ -48,14 +47,20 @@ class SimRigConfig:
     fixture_speed_deg_s: float = 90.0
     quadriceps_channel: int = 1
     channels: int = 8
+    kind: ClassVar[str] = "sim"
+
+    @property
+    def actuators(self) -> dict:
+        """The actuators it offers: the quadriceps, on its stimulator channel."""
+        return {QUADRICEPS.name: self.quadriceps_channel}
 
     def as_dict(self) -> dict:
-        return asdict(self)
+        """The description as the session file records it."""
+        return {"kind": self.kind, **asdict(self)}
 
 
 _DEFAULT = SimRigConfig()
-RIG_KEYS = [
-    Key("kind", "str", default="sim", choices=("sim",), help="only the simulator exists so far"),
+SIM_RIG_KEYS = (
     Key("counts_per_rev", "int", default=_DEFAULT.counts_per_rev, lo=4, help="encoder counts per revolution"),
     Key("lever_m", "number", default=_DEFAULT.lever_m, lo=0.01, hi=2.0, help="knee axis to load cell, m"),
     Key(
@@ -116,19 +121,12 @@ RIG_KEYS = [
         help="channel of the quadriceps electrodes",
     ),
     Key("channels", "int", default=_DEFAULT.channels, lo=1, hi=8, help="stimulator channels"),
-]
+)
 
 
-def load_rig_config(path: str | Path | None) -> SimRigConfig:
-    """Return the rig settings in ``path``, or the defaults when ``path`` is ``None``."""
-    if path is None:
-        return SimRigConfig()
-    doc = load_document(path, RigConfigError)
-    values = check_mapping(doc, (), doc.data, RIG_KEYS)
-    values.pop("kind")
+def make_sim_description(doc, values: dict) -> SimRigConfig:
+    """Return the simulated rig's description from its checked settings (``doc`` reports inconsistencies)."""
     if values["quadriceps_channel"] > values["channels"]:
-        doc.fail(
-            ("quadriceps_channel",),
-            f"quadriceps_channel = {values['quadriceps_channel']} is above channels = {values['channels']}",
-        )
+        doc.fail(("quadriceps_channel",),
+                 f"quadriceps_channel = {values['quadriceps_channel']} is above channels = {values['channels']}")
     return SimRigConfig(**values)

@@ -113,12 +113,78 @@ class Calibration:
         return force_N * self.lever_m
 
 
+@runtime_checkable
+class ClampStatistics(Protocol):
+    """What a safety layer tells of its commands: why it changed the last one, and how often it changed any.
+
+    Attributes
+    ----------
+    last_clamp : str or None
+        Why the last command was changed (``"ceiling"``, ``"slew"``...), or None.
+    clamp_counts : dict of str to int
+        Commands changed so far, by reason.
+    """
+
+    last_clamp: str | None
+    clamp_counts: dict
+
+
+@runtime_checkable
+class Actuator(Protocol):
+    """A named actuator of a rig (:mod:`fesrun.actuators`), behind its safety layer.
+
+    Attributes
+    ----------
+    name : str
+    unit : str
+        Unit of the values it takes and returns (``mA``, ``N m``).
+    safety : ClampStatistics
+        Its safety layer (several actuators may share one: the channels of one stimulator).
+    """
+
+    name: str
+    unit: str
+    safety: ClampStatistics
+
+    def send(self, value: float) -> float:
+        """Command ``value`` for the next interval; return what the device applies (after the safety layer)."""
+
+    def stop(self) -> None:
+        """Stop this actuator (no stimulation, no torque). Idempotent."""
+
+
+class StimulationChannel:
+    """One channel of the rig's (clamped) stimulator as an actuator, in mA.
+
+    Parameters
+    ----------
+    name : str
+        Its actuator name (``quadriceps``).
+    stimulator : Stimulator and ClampStatistics
+        The clamped stimulator (:class:`fesrun.rig.safety.SafeStimulator`).
+    channel : int
+    """
+
+    unit = "mA"
+
+    def __init__(self, name: str, stimulator, channel: int):
+        self.name, self.safety, self.channel = name, stimulator, channel
+        self.pulse_width_us = math.nan          # set by Rig.start: the pulse train of the run
+
+    def send(self, value: float) -> float:
+        return self.safety.set_pulses(self.channel, value, self.pulse_width_us)
+
+    def stop(self) -> None:
+        self.safety.stop()
+
+
 @dataclass
 class Rig:
     """A complete rig: what the runner drives.
 
     ``stimulator`` is always the clamped one (:class:`fesrun.rig.safety.SafeStimulator`): the raw
-    device is not reachable from here, so every command passes the clamp.
+    device is not reachable from here, so every command passes the clamp. ``actuators`` names each
+    thing a controller or a plan may drive (:mod:`fesrun.actuators`), each behind its safety layer.
     """
 
     stimulator: Stimulator
@@ -126,12 +192,41 @@ class Rig:
     fixture: Fixture
     clock: Clock
     calibration: Calibration
+    actuators: dict = field(default_factory=dict)
     description: dict = field(default_factory=dict)
     disturbance: Disturbance | None = None      # only where the rig can push the shank itself
 
+    def start(self, frequency_Hz: float, pulse_width_us: float) -> None:
+        """Start the pulse train at zero current on every stimulation channel."""
+        for actuator in self.actuators.values():
+            if isinstance(actuator, StimulationChannel):
+                actuator.pulse_width_us = pulse_width_us
+        self.stimulator.start(frequency_Hz, pulse_width_us)
+
+    def stop(self) -> None:
+        """Stop stimulation first, then every other actuator; each stop runs whatever the one before did."""
+        try:
+            self.stimulator.stop()
+        finally:
+            for actuator in self.actuators.values():
+                if actuator.safety is not self.stimulator:
+                    actuator.stop()
+
+    def safety_layers(self) -> dict:
+        """Return every safety layer by the name of its first actuator (the stimulator's: ``stimulator``)."""
+        layers = {"stimulator": self.stimulator}
+        for name, actuator in self.actuators.items():
+            if all(actuator.safety is not layer for layer in layers.values()):
+                layers[name] = actuator.safety
+        return layers
+
+    def clamp_counts(self) -> dict:
+        """Return how often each safety layer changed a command, by reason (``{layer: {reason: n}}``)."""
+        return {name: dict(layer.clamp_counts) for name, layer in self.safety_layers().items()}
+
     def close(self) -> None:
-        """Stop stimulation and release whatever the devices hold."""
-        self.stimulator.stop()
+        """Stop stimulation and every actuator, and release whatever the devices hold."""
+        self.stop()
 
 
 def check_rig(rig: Rig) -> None:
@@ -140,3 +235,7 @@ def check_rig(rig: Rig) -> None:
         device = getattr(rig, name)
         if not isinstance(device, proto):
             raise DeviceError(f"the rig's {name} ({type(device).__name__}) does not implement {proto.__name__}")
+    for name, actuator in rig.actuators.items():
+        if not (isinstance(actuator, Actuator) and isinstance(actuator.safety, ClampStatistics)):
+            raise DeviceError(f"the rig's actuator {name} ({type(actuator).__name__}) does not implement Actuator "
+                              f"behind a safety layer")

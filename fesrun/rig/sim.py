@@ -19,8 +19,9 @@ from ..errors import DeviceError
 from ..models import LegParams, core, normalized_stimulation, shank_angle
 from ..models.knee import anatomical_angle, load_cell_torque, rest_angle, with_added_mass
 from ..models.subject import Subject
-from .config import SimRigConfig
-from .interfaces import Calibration, Reading, Rig
+from .config import SIM_RIG_KEYS, SimRigConfig, make_sim_description
+from .interfaces import Calibration, Reading, Rig, StimulationChannel
+from .kinds import RigInputs, RigKind
 from .safety import SafeStimulator, StimulationLimits
 
 
@@ -54,6 +55,11 @@ class SimPlant:
         self._move = None            # (t0, phi0, phi1, duration) of the arm's current move
         self._arm_state = (0.0, 0.0, 0.0)
         self._x = np.array([shank_angle(self.rest_angle(), self.knee.theta_eq), 0.0, 0.0, 1.0])
+        # the compiled model loads at its first call: here, not inside a realtime run's first sample
+        core.rk4_free(self._x.copy(), 0.0, 0.0, substep_s, 0, self.params.vector)
+        core.rk4_muscle(self._x.copy(), 0.0, substep_s, 0, self.params.vector)
+        load_cell_torque(1.0, 0.0, 0.0, 1.0, self.knee, 0.0)
+        normalized_stimulation(0.0, 0.0, 1.0)
 
     @property
     def x(self) -> tuple[float, float, float, float]:
@@ -293,11 +299,23 @@ def make_sim_rig(plant_subject: Subject, config: SimRigConfig, limits: Stimulati
     calibration = Calibration(counts_per_rev=config.counts_per_rev, zero_counts=0, lever_m=config.lever_m)
     clock = SimClock(plant, realtime)
     device = SimStimulator(plant, config.quadriceps_channel, config.current_resolution_mA, config.channels)
-    rig = Rig(stimulator=SafeStimulator(device, limits, clock),
+    stimulator = SafeStimulator(device, limits, clock)
+    rig = Rig(stimulator=stimulator,
               sensors=SimSensors(plant, calibration, config.load_cell_noise_N, np.random.default_rng(seed)),
               fixture=SimFixture(plant, calibration.lever_m), clock=clock, calibration=calibration,
+              actuators={name: StimulationChannel(name, stimulator, channel) for name, channel in config.actuators.items()},
               disturbance=SimDisturbance(plant),
-              description={"kind": "sim", "plant": plant_subject.id, "seed": seed, "realtime": realtime,
-                           **config.as_dict()})
+              description={**config.as_dict(), "plant": plant_subject.id, "seed": seed, "realtime": realtime})
     rig.plant = plant   # for tests and benchmarks only; the runner never looks
     return rig
+
+
+def open_sim_rig(description: SimRigConfig, inputs: RigInputs) -> Rig:
+    """Build the simulated rig of a description around the run's virtual participant (``inputs.plant``)."""
+    if inputs.plant is None:
+        raise DeviceError("a simulated rig needs the virtual participant it simulates (a plant file)")
+    return make_sim_rig(inputs.plant, description, inputs.limits, inputs.seed, inputs.realtime)
+
+
+KIND = RigKind(name="sim", summary="the simulated rig: a virtual participant on a virtual leg-extension machine",
+               keys=SIM_RIG_KEYS, make=make_sim_description, open=open_sim_rig, simulated=True)

@@ -15,6 +15,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from fesrun.actuators import QUADRICEPS
 from fesrun.control.base import Controller, Reference
 from fesrun.models import FatigueParams, current_for_stimulation
 from fesrun.models.knee import rest_angle, shank_angle
@@ -27,6 +28,7 @@ KNEE_SCALED = ("alpha", "beta", "d1", "d2", "d3", "d5", "c0", "c1", "c2", "c3")
 # Table 3.1's activation time constant 2/w of the leg each virtual participant stands for (ERRATA
 # eq. 3.4): an identification that is off by -11 % (P1: 0.16 s vs 0.18 s), +25 % and +20 %.
 TABLE_3_1_TA_S = {"P1": 2.0 / 12.5, "P2": 2.0 / 6.67, "P3": 2.0 / 8.33}
+
 
 
 @dataclass
@@ -70,7 +72,7 @@ def run_closed_loop(controller: Controller, plant_subject: Subject, model_subjec
     threshold, saturation = model_subject.stimulation.threshold_mA, model_subject.stimulation.saturation_mA
     n = round(duration_s / dt_s)
     out = {name: np.empty(n) for name in ("t", "theta", "theta_ref", "u", "fitness")}
-    applied_u = 0.0
+    applied = {QUADRICEPS.name: 0.0}
     for k in range(n):
         t = k * dt_s
         counts = round(plant.knee_rad() * per_rad)
@@ -78,12 +80,12 @@ def run_closed_loop(controller: Controller, plant_subject: Subject, model_subjec
         if k == 0:
             controller.reset(t, theta)
         ref = reference_fn(t)
-        u = controller.update(t, theta, ref, applied_u).stimulation
+        u = controller.update(t, theta, ref, applied)[QUADRICEPS.name]
         plant.set_current(current_for_stimulation(u, threshold, saturation))
         out["t"][k], out["theta"][k], out["theta_ref"][k] = t, theta, ref.theta_rad
         out["u"][k], out["fitness"][k] = u, plant.x[3]
         plant.advance_to(t + dt_s)
-        applied_u = u
+        applied[QUADRICEPS.name] = u
     return LoopResult(**out)
 
 

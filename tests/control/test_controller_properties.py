@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 from loop import identified_frame, virtual
 
+from fesrun.actuators import QUADRICEPS
 from fesrun.control.base import ESTIMATE_UNITS, Command, Controller, Reference
 from fesrun.control.registry import CONTROLLERS
 from fesrun.models import FatigueParams
@@ -79,20 +80,20 @@ def random_reference(rng: np.random.Generator) -> Reference:
     return Reference(float(rng.uniform(-0.5, 1.5)), float(rng.normal(0.0, 2.0)), float(rng.normal(0.0, 10.0)))
 
 
-def random_applied(rng: np.random.Generator, last_u: float) -> float:
+def random_applied(rng: np.random.Generator, last_u: float) -> dict:
     r = rng.random()
     if r < 0.05:
-        return float(rng.choice(WILD))
+        return {QUADRICEPS.name: float(rng.choice(WILD))}
     if r < 0.2:
-        return float(rng.uniform(-1.0, 2.0))      # a rig that reports nonsense must not break the estimates
-    return last_u
+        return {QUADRICEPS.name: float(rng.uniform(-1.0, 2.0))}  # a rig that reports nonsense must not break the estimates
+    return {QUADRICEPS.name: last_u}
 
 
-def check_command(cmd) -> float:
-    assert isinstance(cmd, Command)
-    u = cmd.stimulation
+def check_command(cmd, controller) -> float:
+    """The command names exactly the controller's actuators; the stimulation is a number in [0, 1]."""
+    assert isinstance(cmd, Command) and set(cmd) == set(controller.actuators) == {QUADRICEPS.name}, cmd
+    u = cmd[QUADRICEPS.name]
     assert isinstance(u, float) and not math.isnan(u) and 0.0 <= u <= 1.0, u
-    assert math.isfinite(cmd.motor_Nm)
     return u
 
 
@@ -110,7 +111,7 @@ def test_stimulation_always_in_unit_box(name):
         c.reset(t, random_angle(rng))
         u = 0.0
         for _ in range(STEPS):
-            u = check_command(c.update(t, random_angle(rng), random_reference(rng), random_applied(rng, u)))
+            u = check_command(c.update(t, random_angle(rng), random_reference(rng), random_applied(rng, u)), c)
             assert len(c.estimates()) == len(c.estimate_names)
             t += dt * float(rng.choice([1.0, 1.0, 1.0, 0.0, 2.0, 30.0]))     # on time, repeated, late, very late
 
@@ -126,5 +127,5 @@ def test_recovers_after_bad_samples(name):
     for k in range(300):
         t = 0.01 * k
         theta = WILD[k % len(WILD)] if 100 <= k < 100 + 3 * len(WILD) and k % 3 == 0 else 0.0
-        u = check_command(c.update(t, theta, Reference(0.5), u))
+        u = check_command(c.update(t, theta, Reference(0.5), {QUADRICEPS.name: u}), c)
     assert u > 0.0              # the shank is held 0.5 rad below the reference: it still asks for stimulation

@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 from loop import identified_model, run_closed_loop, sinusoid, virtual
 
+from fesrun.actuators import QUADRICEPS
 from fesrun.control.base import ESTIMATE_UNITS, Reference
 from fesrun.control.fatigue_comp import BUILDERS, KEYS, ThreeLayerNN
 from fesrun.control.pid import BUILDERS as PID_BUILDERS
@@ -34,6 +35,8 @@ PD_TABLE_3_1 = {"kp": 1.9, "kd": 0.5, "velocity_cutoff_Hz": 10.0}
 # ~5 % better than the PD there. P3 is fast enough and keeps Table 3.1's subject 1 gains.
 FC_TUNED = {"P1": {"alpha": 2.0}, "P2": {"alpha": 2.0}, "P3": {}}
 
+STIM = QUADRICEPS.name
+
 
 def fc(model, **settings):
     return BUILDERS["fc"](model, DT, {**FC_DEFAULTS, **settings})
@@ -45,13 +48,14 @@ class Recording:
     def __init__(self, controller, probe=None):
         self.c = controller
         self.name, self.dt_s, self.estimate_names = controller.name, controller.dt_s, controller.estimate_names
+        self.actuators = controller.actuators
         self.rows, self.probes, self.probe = [], [], probe
 
     def reset(self, t_s, theta_rad):
         self.c.reset(t_s, theta_rad)
 
-    def update(self, t_s, theta_rad, reference, applied_u):
-        out = self.c.update(t_s, theta_rad, reference, applied_u)
+    def update(self, t_s, theta_rad, reference, applied):
+        out = self.c.update(t_s, theta_rad, reference, applied)
         self.rows.append(self.c.estimates())
         if self.probe is not None:
             self.probes.append(self.probe(self.c))
@@ -103,7 +107,7 @@ def test_estimates_are_named_with_known_units():
                                 "desired_activation", "nn_output")
     assert set(c.estimate_names) <= set(ESTIMATE_UNITS)
     c.reset(0.0, 0.0)
-    c.update(0.0, 0.0, Reference(0.1), 0.0)
+    c.update(0.0, 0.0, Reference(0.1), {STIM: 0.0})
     assert len(c.estimates()) == len(c.estimate_names)
 
 
@@ -186,7 +190,7 @@ def test_backstepping_error_follows_eq_3_46():
     c.reset(0.0, 0.28)
     u, rows = 0.0, []
     for k in range(300):
-        u = c.update(k * DT, 0.28, Reference(0.3), u).stimulation
+        u = c.update(k * DT, 0.28, Reference(0.3), {STIM: u})[STIM]
         _, x_hat, mu, _, r, x_d, _ = c.estimates()
         rows.append((u, x_hat - x_d, mu * r - c.k * (x_hat - x_d), x_d, mu * r / c.k))
     u, e_x, rhs, x_d, fixed = np.array(rows).T

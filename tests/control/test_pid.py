@@ -16,6 +16,7 @@ from loop import identified_model, run_closed_loop, set_point, sinusoid, steps, 
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
+from fesrun.actuators import QUADRICEPS
 from fesrun.control.base import ESTIMATE_UNITS, Reference
 from fesrun.control.estimators import MuscleEstimator, VelocityFilter
 from fesrun.control.pid import BUILDERS, KEYS, PIDController
@@ -33,6 +34,8 @@ DT = 0.01
 PD_TABLE_3_1 = {"kp": 1.9, "kd": 0.5, "velocity_cutoff_Hz": 10.0}
 PID_DEFAULTS = {k.name: k.default for k in KEYS["pid"]}
 HOLD = math.radians(40.0)
+
+STIM = QUADRICEPS.name
 
 
 def pd(model, **kw):
@@ -55,6 +58,7 @@ class Recording:
     def __init__(self, controller):
         self.c = controller
         self.name, self.dt_s, self.estimate_names = controller.name, controller.dt_s, controller.estimate_names
+        self.actuators = controller.actuators
         self.rows = []
 
     def reset(self, t_s, theta_rad):
@@ -86,7 +90,7 @@ def test_estimate_names():
     for c in (pd(model), pid(model)):
         assert set(c.estimate_names) <= set(ESTIMATE_UNITS)
         c.reset(0.0, 0.0)
-        c.update(0.0, 0.0, Reference(0.1), 0.0)
+        c.update(0.0, 0.0, Reference(0.1), {STIM: 0.0})
         assert len(c.estimates()) == len(c.estimate_names)
 
 
@@ -94,12 +98,12 @@ def test_control_law_units():
     """u = kp e + kd (theta_dot_ref - theta_dot) in rad and rad/s; 10 deg of error with kp = 1.9 is u = 0.33."""
     c = pd(virtual("P1"))
     c.reset(0.0, 0.0)
-    u = c.update(0.0, 0.0, Reference(math.radians(10.0)), 0.0).stimulation
+    u = c.update(0.0, 0.0, Reference(math.radians(10.0)), {STIM: 0.0})[STIM]
     assert u == pytest.approx(1.9 * math.radians(10.0), rel=1e-12)
-    u = c.update(DT, 0.0, Reference(math.radians(10.0), theta_dot_rad_s=0.2), 0.0).stimulation
+    u = c.update(DT, 0.0, Reference(math.radians(10.0), theta_dot_rad_s=0.2), {STIM: 0.0})[STIM]
     assert u == pytest.approx(1.9 * math.radians(10.0) + 0.5 * 0.2, rel=1e-12)
-    assert c.update(2 * DT, 0.5, Reference(0.0), 0.0).stimulation == 0.0      # clipped below, not negative
-    assert c.update(3 * DT, 0.0, Reference(1.0), 0.0).stimulation == 1.0      # clipped above
+    assert c.update(2 * DT, 0.5, Reference(0.0), {STIM: 0.0})[STIM] == 0.0      # clipped below, not negative
+    assert c.update(3 * DT, 0.0, Reference(1.0), {STIM: 0.0})[STIM] == 1.0      # clipped above
 
 
 # -- closed loop ---------------------------------------------------------------------------------
@@ -187,7 +191,7 @@ def test_integral_limit_bounds_the_integral():
     c = pid(virtual("P1"), integral_limit=0.05)
     c.reset(0.0, 0.0)
     for k in range(500):     # a small error that never saturates the output: integrates until the limit
-        c.update(k * DT, 0.0, Reference(0.02), 0.0)
+        c.update(k * DT, 0.0, Reference(0.02), {STIM: 0.0})
         assert abs(c.error_integral_rad_times_s) <= 0.05
     assert c.error_integral_rad_times_s == pytest.approx(0.05)
     assert pid(virtual("P1")).integral_limit_rad_s == pytest.approx(1.0 / PID_DEFAULTS["ki"])
@@ -248,7 +252,7 @@ def test_muscle_estimator_matches_the_models_and_the_ode():
 def test_muscle_estimator_catches_up_after_a_late_sample():
     c = pd(virtual("P1"))
     c.reset(0.0, 0.0)
-    c.update(0.0, 0.0, Reference(0.0), 0.0)            # first sample: no interval applied yet
+    c.update(0.0, 0.0, Reference(0.0), {STIM: 0.0})    # first sample: no interval applied yet
     assert c.muscle.activation == 0.0
-    c.update(3 * DT, 0.0, Reference(0.0), 1.0)         # three intervals at u = 1
+    c.update(3 * DT, 0.0, Reference(0.0), {STIM: 1.0}) # three intervals at u = 1
     assert c.muscle.activation == pytest.approx(1 - math.exp(-3 * DT / virtual("P1").Ta), rel=1e-12)

@@ -1,0 +1,67 @@
+"""The stop-first guard around every run: signals become Ctrl-C, any error stops stimulation before anything else."""
+
+from __future__ import annotations
+
+import signal
+import threading
+from contextlib import contextmanager
+from typing import Iterator
+
+from ..errors import FesrunError, RunAborted
+from ..io.store import SessionStore
+from ..rig.interfaces import Rig
+
+
+@contextmanager
+def sigterm_as_interrupt() -> Iterator[None]:
+    """Make SIGTERM and SIGINT raise KeyboardInterrupt in the block, so either stops stimulation first.
+
+    SIGINT gets Python's own handler even where the process started with it ignored (a shell does
+    that to background jobs): a run that stimulates must always answer Ctrl-C.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def on_sigterm(signum, frame):
+        raise KeyboardInterrupt("SIGTERM")
+
+    previous_term = signal.signal(signal.SIGTERM, on_sigterm)
+    previous_int = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous_term)
+        signal.signal(signal.SIGINT, previous_int)
+
+
+def stop_reason(exc: BaseException) -> str:
+    """Return why a run stopped, for the session file and the message."""
+    if isinstance(exc, KeyboardInterrupt):
+        return "stopped by SIGTERM" if exc.args == ("SIGTERM",) else "stopped by Ctrl-C"
+    return f"{type(exc).__name__}: {exc}"
+
+
+@contextmanager
+def guarded_run(rig: Rig, store: SessionStore) -> Iterator[None]:
+    """Run a session's block with SIGTERM as Ctrl-C; on any error stop every actuator *first*, then close the file.
+
+    The session file is then marked ``aborted`` with the reason and keeps its samples; Ctrl-C, SIGTERM
+    and fesrun's own errors leave as :class:`RunAborted`. The rig is closed in every case.
+    """
+    try:
+        with sigterm_as_interrupt():
+            yield
+    except BaseException as exc:
+        rig.stop()                                      # first, whatever happened (stimulation before the rest)
+        reason = stop_reason(exc)
+        try:
+            store.set_attrs(clamp_counts=rig.clamp_counts())
+        finally:
+            store.finish("aborted", reason)             # even if the file can't take more attributes
+        if isinstance(exc, (KeyboardInterrupt, FesrunError)):
+            raise RunAborted(f"{reason}; stimulation is off and the samples are kept in {store.path}",
+                             str(store.path)) from exc
+        raise
+    finally:
+        rig.close()                                     # (stimulation is already off; a real rig frees its port)

@@ -1,0 +1,125 @@
+"""What every experiment checks before it runs: ids, folders, seeds, the rig and its participant, the limits.
+
+Each function raises :class:`fesrun.errors.InputError` (exit code 2, nothing stimulated) for
+anything a user can get wrong, with a message that says what to do.
+"""
+
+from __future__ import annotations
+
+import re
+import secrets
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..errors import InputError
+from ..io.rigs import load_rig_description
+from ..io.subjects import find_virtual_subject, load_subject
+from ..models.subject import Subject
+from ..protocol.plans import summarize
+from ..protocol.schema import Protocol
+from ..rig.factory import RIG_KINDS
+from ..rig.kinds import RigDescription
+from ..rig.safety import StimulationLimits
+
+_SUBJECT_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+
+
+def check_subject_id(subject_id: str) -> str:
+    """Return ``subject_id`` if it is usable as a file name, else raise :class:`InputError`."""
+    if not _SUBJECT_ID.match(subject_id):
+        raise InputError(f"subject id {subject_id!r} must start with a letter or digit and hold only letters, "
+                         f"digits, '.', '_' and '-' (at most 64 characters)")
+    return subject_id
+
+
+def check_folders(folders: dict) -> None:
+    """Raise :class:`InputError` if an option's folder (``{"--results": path}``) exists as a file."""
+    for option, folder in folders.items():
+        if folder.exists() and not folder.is_dir():
+            raise InputError(f"{option} {folder} is a file, not a folder")
+
+
+def check_seed(seed: int | None) -> int:
+    """Return ``seed``, or a fresh random one (recorded in the session file); reject one out of range."""
+    if seed is None:
+        return secrets.randbelow(2**31)
+    if not 0 <= seed < 2**63:
+        raise InputError(f"--seed {seed} must be between 0 and 2**63 - 1")
+    return int(seed)
+
+
+@dataclass(frozen=True)
+class PreparedRig:
+    """A rig description, and for a simulated rig the virtual participant it simulates.
+
+    Attributes
+    ----------
+    description : RigDescription
+    plant : Subject or None
+        The virtual participant's true parameters (simulated rigs only).
+    plant_path : Path or None
+    """
+
+    description: RigDescription
+    plant: Subject | None = None
+    plant_path: Path | None = None
+
+    @property
+    def simulated(self) -> bool:
+        return RIG_KINDS[self.description.kind].simulated
+
+    def describe(self, seed: int) -> str:
+        """One line for the terminal: which rig, and for a simulated one whom it simulates."""
+        if self.simulated:
+            return f"the simulated rig, virtual participant {self.plant.id} ({self.plant_path}), seed {seed}"
+        return f"the {self.description.kind} rig"
+
+
+def prepare_rig(rig_path: str | Path | None, subject_id: str, plant_path: str | Path | None,
+                subjects_dir: Path) -> PreparedRig:
+    """Return the rig a run will use: its description (``--rig FILE`` or the simulated default), and its plant.
+
+    A simulated rig simulates ``--plant FILE``, or else the virtual participant named like the
+    subject (``subjects/virtual/``); any other rig has a person in it and takes no plant.
+    """
+    description = load_rig_description(rig_path)
+    if not RIG_KINDS[description.kind].simulated:
+        if plant_path is not None:
+            raise InputError(f"--plant {plant_path}: a {description.kind} rig has a person in it, not a virtual "
+                             f"participant; leave --plant out")
+        return PreparedRig(description)
+    path = Path(plant_path) if plant_path else find_virtual_subject(subject_id, [subjects_dir])
+    return PreparedRig(description, load_subject(path, require_model=True), path)
+
+
+def check_actuators(controller: str, needed: tuple, rig: RigDescription, rig_path: str | Path | None) -> None:
+    """Refuse a controller that drives an actuator the rig doesn't have (before anything starts)."""
+    missing = [name for name in needed if name not in rig.actuators]
+    if missing:
+        where = rig_path if rig_path is not None else "the built-in simulated rig"
+        raise InputError(f"the {controller} controller drives {', '.join(missing)}, which {where} doesn't have "
+                         f"(it has: {', '.join(rig.actuators) or 'none'}); use a rig with "
+                         f"{'it' if len(missing) == 1 else 'them'} (--rig FILE) or another controller")
+
+
+def run_limits(protocol: Protocol, person_max_mA: float, rig: RigDescription) -> StimulationLimits:
+    """Return the run's stimulation clamp: the lowest of the protocol's, the participant's and the rig's ceiling.
+
+    Raises :class:`InputError` if the protocol's channel isn't the rig's quadriceps channel, if a
+    step asks for more than the limit, or if the slew limit can't raise the current by one step
+    within a sample.
+    """
+    stim = protocol.stimulation
+    if stim["channel"] != rig.quadriceps_channel:
+        raise InputError(f"{protocol.path}: stimulation.channel = {stim['channel']} but the rig's "
+                         f"quadriceps electrodes are on channel {rig.quadriceps_channel}")
+    max_mA = min(stim["max_mA"], person_max_mA, rig.ceiling_mA)
+    peak = summarize(protocol).peak_mA
+    if peak > max_mA + 1e-9:
+        raise InputError(f"{protocol.path}: the protocol asks for {peak:g} mA but this run is limited to "
+                         f"{max_mA:g} mA (protocol {stim['max_mA']:g}, participant {person_max_mA:g}, "
+                         f"rig ceiling {rig.ceiling_mA:g})")
+    if rig.slew_mA_per_s * protocol.dt_s < rig.current_resolution_mA:
+        raise InputError(f"the rig's slew limit ({rig.slew_mA_per_s:g} mA/s) can't raise the current by one "
+                         f"step ({rig.current_resolution_mA:g} mA) within a sample ({protocol.dt_s:g} s)")
+    return StimulationLimits(max_mA=max_mA, slew_mA_per_s=rig.slew_mA_per_s)

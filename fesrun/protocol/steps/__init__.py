@@ -1,0 +1,1 @@
+"""One module per protocol step kind (see :mod:`fesrun.protocol.kinds`)."""
