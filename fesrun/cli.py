@@ -34,9 +34,10 @@ Seed = Annotated[Optional[int], typer.Option("--seed", min=0, max=2**63 - 1, hel
                                                             "the same run. Default: random (recorded in the file).")]
 Realtime = Annotated[bool, typer.Option("--realtime", help="Pace the simulator at wall-clock speed (demos, "
                                                            "hardware-in-the-loop). Default: as fast as it can.")]
-RigFile = Annotated[Optional[Path], typer.Option("--rig", help="Rig settings YAML (sensor noise, current "
-                                                               "resolution, ceiling, slew limit...). Default: "
-                                                               "the built-in simulated rig.")]
+RigFile = Annotated[Optional[Path], typer.Option("--rig", help="Rig description YAML: its `kind` (sim: the "
+                                                               "simulator, so far) and that kind's settings (sensor "
+                                                               "noise, current resolution, ceiling, slew limit...). "
+                                                               "Default: the built-in simulated rig.")]
 
 
 def _fail(exc: FesrunError) -> None:
@@ -219,13 +220,15 @@ def _parse_sets(items: list[str] | None) -> dict:
 @app.command(help=(
     "Run a closed-loop trial: CONTROLLER stimulates SUBJECT to follow the protocol's reference.\n\n"
     "The controller uses only SUBJECTS/SUBJECT.yaml's fitted parameters (identify the participant first) and the "
-    "rig's measurements; on the simulated rig the plant is the virtual participant's true model, so there is model "
-    "mismatch as on a person. Trial angles are degrees above the subject's relaxed rest, extension positive. The "
+    "rig's measurements. On the simulated rig the plant is a virtual participant: the identification model itself "
+    "with its true parameters, so the controller meets only the fit's small errors, sensor noise and the "
+    "stimulator's steps -- not a person's (README: what the simulator models). Trial angles are degrees above the "
+    "subject's relaxed rest, extension positive. The "
     "default protocol is protocols/regulation-40.yaml (rest, then 40 deg at 5 s); others: tracking-30s, "
     "tracking-120s, regulation-multi, disturbance, fatigue-comparison. Every sample, the reference and the "
     "controller's estimates go to RESULTS/SUBJECT/<time>_trial-CONTROLLER.h5; the metrics (RMS and steady-state "
-    "RMS error, RMS current, fatigue estimate, NMPC solve times, normalised torque-time integral) are printed and "
-    "stored. Ctrl-C stops stimulation at once and keeps the data.\n\n"
+    "RMS error, RMS current, fatigue estimate, the controller's time per sample, normalised torque-time integral, "
+    "late samples) are printed and stored. Ctrl-C stops stimulation at once and keeps the data.\n\n"
     "Exit codes: 0 done, 1 the run stopped (data kept), 2 bad input (nothing stimulated)."))
 def trial(
     controller: ControllerName,
@@ -244,7 +247,8 @@ def trial(
                                           "and leg.")] = "",
     json_out: Annotated[bool, typer.Option("--json", help="Print one JSON object with the metrics on stdout "
                                                           "(rms_deg, ssrms_deg, rms_current_mA, results_file, "
-                                                          "solve_ms...) and nothing else.")] = False,
+                                                          "control_ms {median, p99, max}, deadlines {missed, "
+                                                          "late_p99_ms}, simulated...) and nothing else.")] = False,
 ) -> None:
     """Run a closed-loop trial."""
     _trial(controller, subject, protocol, plant, seed, realtime, subjects, results, rig, set_, json_out, leg)
@@ -274,7 +278,7 @@ def _trial(controller: str, subject: str, protocol: Path | None, plant: Path | N
         typer.echo(json.dumps(json_summary(outcome), default=float))
         return
     _print_stale(outcome.stale_marked)
-    console.print(trial_table(outcome.step_metrics))
+    console.print(trial_table(outcome.step_metrics, outcome.deadlines))
     for warning in outcome.warnings:
         console.print(f"[yellow]warning:[/] {escape(warning)}")
     _print_clamp_counts(outcome.clamp_counts)

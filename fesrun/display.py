@@ -162,8 +162,9 @@ METRIC_LABELS = {
 
 def _metric_rows(metrics: dict):
     for name, value in metrics.items():
-        if name == "solve_ms":
-            yield "solve time median / p99 / max", f"{value['median']:.3f} / {value['p99']:.3f} / {value['max']:.3f}", "ms"
+        if name in ("control_ms", "solve_ms"):
+            what = "controller update (whole)" if name == "control_ms" else "solver's own part"
+            yield f"{what}, median / p99 / max", f"{value['median']:.3f} / {value['p99']:.3f} / {value['max']:.3f}", "ms"
             if "iterations_mean" in value:
                 yield "iterations per sample (mean)", f"{value['iterations_mean']:.2f}", ""
         elif name in METRIC_LABELS:
@@ -175,8 +176,8 @@ def _metric_rows(metrics: dict):
             yield "normalised by the peak of", str(value), ""
 
 
-def trial_table(step_metrics: dict) -> Table:
-    """Return the table of a trial's metrics, one block per step."""
+def trial_table(step_metrics: dict, deadlines: dict | None = None) -> Table:
+    """Return the table of a trial's metrics, one block per step, and the run's deadlines."""
     table = Table(title="Trial metrics", title_justify="left")
     for name, justify in (("step", "left"), ("metric", "left"), ("value", "right"), ("unit", "left")):
         table.add_column(name, justify=justify)
@@ -185,6 +186,9 @@ def trial_table(step_metrics: dict) -> Table:
         for label, value, unit in _metric_rows(metrics):
             table.add_row(group if first else "", label, value, unit)
             first = False
+    if deadlines:
+        table.add_row("(the run)", "samples that started late", str(deadlines["missed"]), "")
+        table.add_row("", "how late, 99th percentile", f"{deadlines['late_p99_ms']:.3f}", "ms")
     return table
 
 

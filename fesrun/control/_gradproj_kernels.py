@@ -14,7 +14,8 @@ between kernels are not inlined, so each kernel is a whole pass over the traject
 
 import numba as nb
 
-from fesrun.control.gradproj import _ADAPTIVE, _H, _SPREAD, _STEP, _STEP_MAX, _STEP_MIN, _TOL
+from fesrun.control.gradproj import (_ADAPTIVE, _EXPLICIT, _H, _MODE, _SPREAD, _STEP, _STEP_LATER, _STEP_MAX,
+                                     _STEP_MIN, _TOL)
 
 # The model this copy is for: f(x, u, p, dx) writes dx/dt into dx; jac(x, u, p, A, B) writes df/dx
 # into A (NX x NX) and df/du into B (NX x NU); CACHE is True for a copy on disk. Handed over by
@@ -132,6 +133,50 @@ def trial(alpha, x0, U, S, prob, h, umin, umax, Ut, Xt, XTt, k1, k2):
 
 
 @nb.njit(cache=CACHE)
+def slope(U, S, G, umin, umax):
+    """The cost's derivative along the projected arc psi(U + a S) at a = 0+: the sum of G * S where S moves U.
+
+    Where an input sits on a bound that S pushes it past, the arc doesn't move it: that part of S
+    counts nothing. With S = -G / h it is never positive (a descent direction).
+    """
+    total = 0.0
+    for k in range(U.shape[0]):
+        for i in range(NU):
+            s = S[k, i]
+            if (s < 0.0 and U[k, i] <= umin[i]) or (s > 0.0 and U[k, i] >= umax[i]):
+                continue
+            total += G[k, i] * s
+    return total
+
+
+@nb.njit(cache=CACHE)
+def adaptive_step(alpha, J0, g0, x0, U, S, prob, h, umin, umax, opts, Xs, XTs, Us, k1, k2):
+    """Adaptive line search: try the carried step, and move to the vertex of the parabola it makes.
+
+    ``J0`` is the cost at step 0 and ``g0`` its slope along the projected arc (:func:`slope`: the
+    exact gradient's, no integration). One trial at the carried step ``alpha`` (slot 0) gives the
+    parabola :math:`J(a) = J_0 + g_0 a + c a^2`; its vertex is kept within
+    [alpha / spread, alpha * spread] and [step_min, step_max] (alpha * spread where the parabola
+    has no minimum). A vertex within a tenth of ``alpha`` is taken as the trial (its trajectory
+    is at hand); a farther one is integrated into slot 3 and taken unless it is worse than the
+    trial. The step carried on is the vertex.
+
+    Returns (the step to carry on, the cost of the step taken, the slot holding its trajectory).
+    """
+    spread = opts[_SPREAD]
+    J1 = trial(alpha, x0, U, S, prob, h, umin, umax, Us[0], Xs[0], XTs[0], k1, k2)
+    curvature = (J1 - J0 - g0 * alpha) / (alpha * alpha)
+    step = min(max(-g0 / (2.0 * curvature), alpha / spread), alpha * spread) if curvature > 0.0 else alpha * spread
+    step = min(max(step, opts[_STEP_MIN]), opts[_STEP_MAX])
+    if abs(step - alpha) <= 0.1 * alpha:
+        return step, J1, 0
+    Jn = trial(step, x0, U, S, prob, h, umin, umax, Us[3], Xs[3], XTs[3], k1, k2)
+    if Jn > J1:
+        return alpha, J1, 0
+    return step, Jn, 3
+
+
+@nb.njit(cache=CACHE)
 def parabola_step(a1, a2, a3, J1, J2, J3, step_min, step_max):
     """The adaptive line search's step from three trials (GRAMPC's parabolic fit).
 
@@ -153,8 +198,8 @@ def parabola_step(a1, a2, a3, J1, J2, J3, step_min, step_max):
 
 
 @nb.njit(cache=CACHE)
-def adaptive_step(alpha, x0, U, S, prob, h, umin, umax, opts, Xs, XTs, Us, k1, k2):
-    """Adaptive line search: J at alpha/spread, alpha, alpha*spread (slots 0-2), then the parabola's vertex.
+def three_point_step(alpha, x0, U, S, prob, h, umin, umax, opts, Xs, XTs, Us, k1, k2):
+    """Three-point line search: J at alpha/spread, alpha, alpha*spread (slots 0-2), then the parabola's vertex.
 
     Returns (step, its cost, slot holding its trajectory). A vertex on a trial step reuses that
     trial's trajectory (no fourth integration); a vertex worse than the best trial (the parabola
@@ -209,9 +254,10 @@ def views(work, n):
     """Carve the scratch arrays out of the flat workspace (``gradproj._work_size`` is its length).
 
     Slots 0-2 of the trial arrays hold the adaptive line search's three steps, slot 3 the chosen
-    step; XTs[4] holds the predictors of the current trajectory. work[_STEP] is the carried step.
+    step; XTs[4] holds the predictors of the current trajectory. work[_STEP] and work[_STEP_LATER] are the
+    carried steps (of a call's first iteration and of the later ones).
     """
-    o = 1
+    o = 2                                        # after the carried steps
     Xs = work[o:o + 4 * n * NX].reshape((4, n, NX))
     o += 4 * n * NX
     XTs = work[o:o + 5 * (n - 1) * NX].reshape((5, n - 1, NX))
@@ -232,10 +278,11 @@ def views(work, n):
 def solve(x0, p, Xd, Ud, Q, R, P, umin, umax, opts, max_iter, U, X, work):
     """Run up to ``max_iter`` projected-gradient iterations (section 4.2.2) on U and its states X in place.
 
-    ``opts`` = (h, tolerance, step_min, step_max, spread, adaptive). Returns (cost, iterations, converged).
+    ``opts`` = (h, tolerance, step_min, step_max, spread, line search: _EXPLICIT, _ADAPTIVE or _THREE_POINT).
+    Returns (cost, iterations, converged).
     """
     n = U.shape[0]
-    h, tol, adaptive = opts[_H], opts[_TOL], opts[_ADAPTIVE] != 0.0
+    h, tol, mode = opts[_H], opts[_TOL], opts[_MODE]
     prob = (p, Xd, Ud, Q, R, P)
     Xs, XTs, Us, GS, vec, A, B = views(work, n)
     XT, G, S, Uprev, Sprev = XTs[4], GS[0], GS[1], GS[2], GS[3]
@@ -252,19 +299,26 @@ def solve(x0, p, Xd, Ud, Q, R, P, umin, umax, opts, max_iter, U, X, work):
             for k in range(n):
                 for i in range(NU):
                     S[k, i] = -G[k, i] / h       # -H_u: the continuous gradient's scale
-        alpha = work[_STEP]
-        if adaptive:
-            alpha, Jn, j = adaptive_step(alpha, x0, U, S, prob, h, umin, umax, opts, Xs, XTs, Us, k1, k2)
+        # the adaptive search carries a step for a sample's first iteration and one for the later ones:
+        # the first starts from a new state, the later ones from a trajectory already improved
+        slot = _STEP_LATER if mode == _ADAPTIVE and it > 1 else _STEP
+        alpha = work[slot]
+        if mode != _EXPLICIT:
+            if mode == _ADAPTIVE:
+                alpha, Jn, j = adaptive_step(alpha, J, slope(U, S, G, umin, umax), x0, U, S, prob, h, umin, umax,
+                                             opts, Xs, XTs, Us, k1, k2)
+            else:
+                alpha, Jn, j = three_point_step(alpha, x0, U, S, prob, h, umin, umax, opts, Xs, XTs, Us, k1, k2)
             if Jn > J:
                 # no descent along the projected arc at these steps: keep U, smaller steps next time
-                work[_STEP] = max(alpha / (opts[_SPREAD] * opts[_SPREAD]), opts[_STEP_MIN])
+                work[slot] = max(alpha / (opts[_SPREAD] * opts[_SPREAD]), opts[_STEP_MIN])
                 stale = False
                 continue
         else:
             alpha = min(max(bb_step(alpha, it == 1, U, S, Uprev, Sprev), opts[_STEP_MIN]), opts[_STEP_MAX])
             j = 3
             Jn = trial(alpha, x0, U, S, prob, h, umin, umax, Us[3], Xs[3], XTs[3], k1, k2)
-        work[_STEP] = alpha
+        work[slot] = alpha
         copy(Us[j], U)
         copy(Xs[j], X)
         copy(XTs[j], XT)

@@ -23,12 +23,21 @@ Each iteration of the algorithm of section 4.2.2 then
 1. integrates the costates backward -- the exact adjoint of the Heun step, so the gradient is the
    exact gradient of the discretised cost (the tests hold it to finite differences),
 2. takes the search direction :math:`s = -\partial J/\partial u` (per unit time, i.e. :math:`-H_u`),
-3. chooses a step size by an *adaptive* line search (the vertex of the parabola through the cost
-   at three trial steps, or the best trial step if the vertex is worse or the parabola concave) or
-   an *explicit* Barzilai-Borwein step (no extra integrations),
-4. projects onto the input box (eq. 4.11) and integrates forward again (the adaptive search keeps
-   the trajectories of its trial steps, so a step it already integrated is not integrated again);
-   with the adaptive search a step that raises the cost is refused (U kept, smaller steps next time).
+3. chooses a step size by a line search, one of
+   * *adaptive* (default): the carried step is tried -- one integration -- and the parabola through
+     the current cost, its slope along the projected direction (exact, from the gradient) and the
+     trial's cost points to its vertex, which is taken (integrated only if it lies more than a
+     tenth from the trial) and carried on. A step is carried for each sample's first iteration
+     and one for its later ones. GRAMPC's adaptive search samples three steps each iteration for
+     its parabola; the slope is free here, so one sample does, and with the warm start from
+     sample to sample the carried step is usually within a tenth of the vertex: about one
+     integration per iteration instead of three or four (``benchmarks/nmpc_speed.py``);
+   * *three_point*: GRAMPC's -- the cost at three trial steps, then their parabola's vertex (or the
+     best trial if the vertex is worse or the parabola concave); fesrun 0.1's default;
+   * *explicit*: a Barzilai-Borwein step from the last two iterates (one integration),
+4. projects onto the input box (eq. 4.11) and integrates forward again (a step the line search
+   already integrated is not integrated again); with the adaptive and three-point searches a step
+   that raises the cost is refused (U kept, smaller steps next time).
 
 A fixed iteration budget per sample keeps it real time; the solution is kept as the warm start of
 the next sample, shifted by one sample interval.
@@ -65,11 +74,13 @@ import numba as nb
 import numpy as np
 from numba import __version__ as numba_version
 
-ADAPTIVE, EXPLICIT = "adaptive", "explicit"
+ADAPTIVE, THREE_POINT, EXPLICIT = "adaptive", "three_point", "explicit"
+LINE_SEARCHES = (ADAPTIVE, THREE_POINT, EXPLICIT)
 
 # the packed settings vector handed to the kernel (one array instead of six arguments)
-_H, _TOL, _STEP_MIN, _STEP_MAX, _SPREAD, _ADAPTIVE = range(6)
-_STEP = 0          # work[_STEP]: the line search's step size, carried from call to call
+_H, _TOL, _STEP_MIN, _STEP_MAX, _SPREAD, _MODE = range(6)
+_EXPLICIT, _ADAPTIVE, _THREE_POINT = 0.0, 1.0, 2.0      # opts[_MODE]: the line search
+_STEP, _STEP_LATER = 0, 1      # work[...]: the line search's step sizes, carried from call to call
 
 
 @dataclass(frozen=True)
@@ -115,14 +126,17 @@ class SolverOptions:
     max_iterations : int
         Gradient iterations per sample (the real-time budget).
     line_search : str
-        ``"adaptive"`` (three-point parabolic fit, the source's choice) or ``"explicit"``
-        (Barzilai-Borwein step).
+        ``"adaptive"`` (one trial per iteration, the parabola's vertex carried on), ``"three_point"``
+        (GRAMPC's three trials and their parabola's vertex) or ``"explicit"`` (Barzilai-Borwein);
+        see the module docstring.
     step_initial, step_min, step_max : float
         Step sizes of the line search (per unit of :math:`-H_u`).
     step_spread : float
-        Ratio between the adaptive line search's three trial steps.
+        How far one iteration may change the step (adaptive: within [step / spread, step * spread]);
+        the three-point search's ratio between its trial steps.
     tolerance : float
-        Relative change of the cost below which the iterations stop early (converged).
+        Relative change of the cost below which the iterations stop early (converged; GRAMPC's
+        default relative tolerance; fesrun 0.1 used 1e-8).
     """
 
     horizon_s: float = 0.5
@@ -133,11 +147,11 @@ class SolverOptions:
     step_min: float = 1e-6
     step_max: float = 100.0
     step_spread: float = 2.0
-    tolerance: float = 1e-8
+    tolerance: float = 1e-6
 
     def __post_init__(self):
-        if self.line_search not in (ADAPTIVE, EXPLICIT):
-            raise ValueError(f"line_search must be {ADAPTIVE!r} or {EXPLICIT!r}, not {self.line_search!r}")
+        if self.line_search not in LINE_SEARCHES:
+            raise ValueError(f"line_search must be one of {', '.join(LINE_SEARCHES)}, not {self.line_search!r}")
         if not all(isinstance(v, (int, np.integer)) and not isinstance(v, bool)
                    for v in (self.n_grid, self.max_iterations)):
             raise ValueError("n_grid and max_iterations must be integers")
@@ -165,7 +179,7 @@ class SolveStats:
 
 def _work_size(n: int, nx: int, nu: int) -> int:
     """Length of the flat workspace the kernels carve (``_gradproj_kernels.views``: keep the two in step)."""
-    return 1 + 4 * n * nx + 5 * (n - 1) * nx + 8 * n * nu + 5 * nx + nx * nx + nx * nu
+    return 2 + 4 * n * nx + 5 * (n - 1) * nx + 8 * n * nu + 5 * nx + nx * nx + nx * nu
 
 
 # -- the kernels: the template module _gradproj_kernels, loaded once per model ---------------------------
@@ -268,7 +282,11 @@ def compiled(model: OcpModel) -> CompiledModel:
         # compile (or load from disk) the per-sample kernels now, not in a trial's first sample
         m.solve.compile(_SOLVE_ARGS)
         m.shift_one.compile((_MATRIX,))
-        _COMPILED[key] = CompiledModel(m.solve, m.cost, m.gradient, m.shift_one)
+        # the compiled entry points themselves: the dispatcher's type resolution costs ~1 us a call
+        # (a twentieth of a solve); GradientProjectionSolver hands them the exact types they take
+        solve = m.solve.overloads[m.solve.signatures[0]].entry_point
+        shift_one = m.shift_one.overloads[m.shift_one.signatures[0]].entry_point
+        _COMPILED[key] = CompiledModel(solve, m.cost, m.gradient, shift_one)
     return _COMPILED[key]
 
 
@@ -315,28 +333,38 @@ class GradientProjectionSolver:
             if np.isnan(value).any():
                 raise ValueError(f"{name} must not be NaN")
         object.__setattr__(self, name, value)
+        if "_args" in self.__dict__ and name in ("Q", "R", "P", "u_min", "u_max"):
+            self._gather_args()
+
+    def _gather_args(self) -> None:
+        """Gather the kernel's arguments that change only on assignment, so that a solve need not look them up."""
+        object.__setattr__(self, "_args", (self.Q, self.R, self.P, self.u_min, self.u_max, self._opts, self.U,
+                                           self.X, self._work))
 
     def __post_init__(self):
         m, o, n = self.model, self.options, self.options.n_grid
         if np.any(self.u_min > self.u_max):
             raise ValueError("u_min must not exceed u_max")
         self._fns = compiled(m)
+        self._solve = self._fns.solve
         self.U = np.zeros((n, m.nu))
         self.X = np.zeros((n, m.nx))
         self._work = np.zeros(_work_size(n, m.nx, m.nu))
-        self._opts = np.array([o.h_s, o.tolerance, o.step_min, o.step_max, o.step_spread,
-                               1.0 if o.line_search == ADAPTIVE else 0.0])
+        mode = {ADAPTIVE: _ADAPTIVE, THREE_POINT: _THREE_POINT, EXPLICIT: _EXPLICIT}[o.line_search]
+        self._opts = np.array([o.h_s, o.tolerance, o.step_min, o.step_max, o.step_spread, mode])
         # desired trajectories: a constant fills one row, a per-grid-point one the full buffer
         self._Xd1, self._Xd = np.zeros((1, m.nx)), np.zeros((n, m.nx))
         self._Ud1, self._Ud = np.zeros((1, m.nu)), np.zeros((n, m.nu))
         self._grid_t = np.arange(n) * o.h_s
+        self._max_iterations = o.max_iterations
+        self._gather_args()
         self.reset()
 
     def reset(self, u: np.ndarray | float | None = None) -> None:
         """Set the input trajectory to ``u`` (default: the lower bound) and the step size to its initial value."""
         start = self.u_min if u is None else np.broadcast_to(np.asarray(u, dtype=float), (self.model.nu,))
         self.U[:] = np.clip(start, self.u_min, self.u_max)
-        self._work[_STEP] = self.options.step_initial
+        self._work[_STEP] = self._work[_STEP_LATER] = self.options.step_initial
 
     def solve(self, x0: np.ndarray, p: np.ndarray, x_des: np.ndarray, u_des: np.ndarray,
               max_iterations: int | None = None) -> SolveStats:
@@ -355,10 +383,10 @@ class GradientProjectionSolver:
         max_iterations : int, optional
             Override the options' iteration budget for this call.
         """
-        iters = self.options.max_iterations if max_iterations is None else int(max_iterations)
-        J, it, conv = self._fns.solve(
-            _vector(x0), _vector(p), _desired(x_des, self._Xd1, self._Xd), _desired(u_des, self._Ud1, self._Ud),
-            self.Q, self.R, self.P, self.u_min, self.u_max, self._opts, iters, self.U, self.X, self._work)
+        iters = self._max_iterations if max_iterations is None else int(max_iterations)
+        Q, R, P, u_min, u_max, opts, U, X, work = self._args
+        J, it, conv = self._solve(_vector(x0), _vector(p), _desired(x_des, self._Xd1, self._Xd),
+                                  _desired(u_des, self._Ud1, self._Ud), Q, R, P, u_min, u_max, opts, iters, U, X, work)
         return SolveStats(J, it, conv)
 
     def shift(self, dt_s: float) -> None:
@@ -408,6 +436,8 @@ def _desired(value, row: np.ndarray, full: np.ndarray) -> np.ndarray:
         return row
     value = np.asarray(value, dtype=np.float64)
     if value.ndim == 2:
+        if value.flags.c_contiguous and (value.shape == row.shape or value.shape == full.shape):
+            return value                   # already as the kernels take it (the NMPC's own buffer): no copy
         full[:] = value
         return full
     row[0] = value

@@ -13,6 +13,9 @@ Each sample (100 Hz by default):
 5. the gradient-projection solver (:mod:`fesrun.control.gradproj`) improves the warm-started input
    trajectory within a fixed iteration budget, and its first value is applied.
 
+The runner times the whole of each sample's :meth:`NMPCController.update` (``control_ms``); the
+estimate ``solve_ms`` is the solver's own part (solve and shift).
+
 Formulations (setting ``formulation``):
 
 * ``fatigue`` (default) -- the prediction model has the fitness as a state (eq. 3.6, as chapter 6
@@ -41,7 +44,7 @@ from ..models.subject import Subject
 from ..settings import Key
 from .base import Command, Reference, clip_unit, plausible_angle, plausible_reference
 from .estimators import MuscleEstimator, VelocityFilter
-from .gradproj import ADAPTIVE, EXPLICIT, GradientProjectionSolver, SolverOptions
+from .gradproj import ADAPTIVE, LINE_SEARCHES, GradientProjectionSolver, SolverOptions
 from .knee_ocp import (KNEE3, KNEE4, MU_CONST, TAU_D, Equilibrium, closed_loop_poles, equilibrium,
                        interpolate_table, jacobians_at, parameter_vector, required_activation, terminal_weight)
 from .observer import DisturbanceObserver
@@ -61,8 +64,11 @@ KEYS = {"nmpc": [
     Key("horizon_s", "number", default=0.5, lo=0.02, hi=5.0, help="prediction horizon, s (source: 0.5)"),
     Key("grid_points", "int", default=51, lo=3, hi=1001, help="grid points on the horizon, ends included"),
     Key("iterations", "int", default=2, lo=1, hi=200, help="gradient iterations per sample (real-time budget)"),
-    Key("line_search", "str", default=ADAPTIVE, choices=(ADAPTIVE, EXPLICIT),
-        help="'adaptive' (three-point parabolic, the source's) or 'explicit' (Barzilai-Borwein)"),
+    Key("line_search", "str", default=ADAPTIVE, choices=LINE_SEARCHES,
+        help="'adaptive' (a trial step and the cost's slope make the parabola whose vertex is the step), "
+             "'three_point' (GRAMPC's: three trial steps; fesrun 0.1's default) or 'explicit' (Barzilai-Borwein)"),
+    Key("tolerance", "number", default=1e-6, lo=0.0, hi=1.0,
+        help="relative change of the cost below which a sample's iterations stop early (fesrun 0.1: 1e-8)"),
     Key("q_theta", "number", default=10.0, lo=0.0, help="weight of the angle error, 1/rad^2 (eq. 4.18)"),
     Key("q_theta_dot", "number", default=5.0, lo=0.0, help="weight of the rate error, s^2/rad^2 (eq. 4.18)"),
     Key("q_activation", "number", default=1.0, lo=0.0, help="weight of the activation error (eq. 4.18)"),
@@ -216,7 +222,8 @@ class NMPCController:
         self.actuators = self.model.inputs
         self._u_min, self._u_max = np.array(self.model.u_min, dtype=float), np.array(self.model.u_max, dtype=float)
         options = SolverOptions(horizon_s=settings["horizon_s"], n_grid=settings["grid_points"],
-                                max_iterations=settings["iterations"], line_search=settings["line_search"])
+                                max_iterations=settings["iterations"], line_search=settings["line_search"],
+                                tolerance=settings["tolerance"])
         Q, R = weights(settings, self.model.nu)
         self.solver = GradientProjectionSolver(self.model, options, self._u_min, self._u_max, Q, R, np.zeros_like(Q))
         fitness = np.linspace(max(subject.fatigue.mu_min, FITNESS_FLOOR), 1.0, FITNESS_POINTS) \
@@ -228,7 +235,7 @@ class NMPCController:
         self.velocity = VelocityFilter(dt_s, settings["velocity_cutoff_Hz"])
         self.p = parameter_vector(subject)
         self._x0 = np.zeros(self.model.nx)
-        self._x_des = np.zeros(self.model.nx)
+        self._x_des = np.zeros((1, self.model.nx))      # one row: the solver's constant target, taken as it is
         self.estimate_names = ("velocity_rad_s", "activation", "fitness", "disturbance_Nm", "u_des",
                                "solve_ms", "iterations", "cost")
         self._est = (0.0,) * len(self.estimate_names)
@@ -267,20 +274,18 @@ class NMPCController:
         self.terminal.into(theta_ref, mu_model, self.solver.P)
         p[TAU_D] = tau_d
         p[MU_CONST] = 1.0
-        x0, x_des = self._x0, self._x_des
+        x0, x_des = self._x0, self._x_des[0]
         x0[0], x0[1], x0[2] = theta_rad, velocity, a
         x_des[0], x_des[1], x_des[2] = theta_ref, 0.0, a_eq
         if self.with_fatigue:
             x0[3] = x_des[3] = mu
         start = time.perf_counter()
-        stats = self.solver.solve(x0, p, x_des, a_eq)
-        first = self.solver.U[0]
-        command = {name: _in_box(float(first[i]), self._u_min[i], self._u_max[i])
-                   for i, name in enumerate(self.actuators)}
+        stats = self.solver.solve(x0, p, self._x_des, a_eq)
+        first = self.solver.U[0].tolist()        # the input for this interval, before the warm start moves on
         self.solver.shift(self.dt_s)
         solve_ms = (time.perf_counter() - start) * 1e3
         self._est = (velocity, a, mu, tau_d, a_eq, solve_ms, float(stats.iterations), stats.cost)
-        return command
+        return {name: _in_box(first[i], self._u_min[i], self._u_max[i]) for i, name in enumerate(self.actuators)}
 
     def estimates(self) -> tuple:
         return self._est

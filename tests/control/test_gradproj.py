@@ -22,7 +22,8 @@ import pytest
 from scipy.optimize import minimize
 
 from fesrun.control import gradproj
-from fesrun.control.gradproj import ADAPTIVE, EXPLICIT, GradientProjectionSolver, OcpModel, SolverOptions
+from fesrun.control.gradproj import (ADAPTIVE, EXPLICIT, THREE_POINT, GradientProjectionSolver, OcpModel,
+                                     SolverOptions)
 from fesrun.models import core
 from fesrun.control.knee_ocp import (KNEE3, KNEE4, closed_loop_poles, equilibrium, jacobians_at,
                                      parameter_vector, terminal_weight)
@@ -30,7 +31,7 @@ from fesrun.io.subjects import load_subject
 
 ROOT = Path(__file__).resolve().parents[2]
 P1 = load_subject(ROOT / "subjects" / "virtual" / "P1.yaml")
-LINE_SEARCHES = [ADAPTIVE, EXPLICIT]
+LINE_SEARCHES = [ADAPTIVE, THREE_POINT, EXPLICIT]
 
 
 # -- a two-input model: the hybrid knee of chapter 6 (motor torque and stimulation), simplified -------
@@ -275,11 +276,12 @@ def test_no_input_ever_leaves_the_box(ls):
             s.shift(s.options.h_s)
 
 
-def test_adaptive_line_search_never_increases_the_cost():
+@pytest.mark.parametrize("line_search", [ADAPTIVE, THREE_POINT])
+def test_adaptive_line_searches_never_increase_the_cost(line_search):
     rng = np.random.default_rng(7)
     for name in ("knee3", "knee4", "hybrid"):
         pb = problem(name, rng)
-        s = solver_for(pb, line_search=ADAPTIVE, step_initial=5.0, tolerance=0.0)
+        s = solver_for(pb, line_search=line_search, step_initial=5.0, tolerance=0.0)
         costs = [s.solve(pb["x0"], pb["p"], pb["x_des"], pb["u_des"], max_iterations=1).cost for _ in range(80)]
         assert np.all(np.diff(costs) <= 1e-12 * costs[0]), name
         assert costs[-1] < 0.9 * costs[0], name              # and it does descend
