@@ -28,13 +28,13 @@ import argparse
 import json
 import math
 import os
-import subprocess
 import sys
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
+from checkouts import run_in
 
 try:                                   # fesrun 0.2 (this checkout)
     from fesrun.io.subjects import find_virtual_subject, load_subject
@@ -157,13 +157,8 @@ def against(checkout: Path, rounds: int = 4) -> None:
     here = Path(__file__).resolve()
     runs = {"this checkout": [], str(checkout): []}
     for _ in range(rounds):
-        for label, path in ((str(checkout), checkout), ("this checkout", None)):
-            env = dict(os.environ)
-            if path is not None:
-                env["PYTHONPATH"] = str(Path(path).resolve()) + os.pathsep + env.get("PYTHONPATH", "")
-            out = subprocess.run([sys.executable, str(here), "--json"], env=env, capture_output=True, text=True,
-                                 check=True, cwd=str(path or here.parents[1]))
-            runs[label].append(json.loads(out.stdout.splitlines()[-1]))
+        runs[str(checkout)].append(run_in(checkout, here))
+        runs["this checkout"].append(run_in(here.parents[1], here))
     print(f"\nchapter 4 case, {rounds} interleaved rounds; each row the round with the lowest solve median")
     print(HEADER)
     best = {label: min(r, key=lambda s: s["solve"][0]) for label, r in runs.items()}

@@ -19,11 +19,12 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+from checkouts import run_in
 
 try:                                   # fesrun 0.2 (this checkout)
     from fesrun.experiments.identify import prepare_identify, run_identify
@@ -92,10 +93,7 @@ def main() -> None:
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores; python {sys.version.split()[0]}")
     table("this checkout", measure())
     if args.against is not None:
-        env = dict(os.environ, PYTHONPATH=str(args.against.resolve()) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-        done = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--json"], env=env, cwd=args.against,
-                              capture_output=True, text=True, check=True)
-        table(str(args.against), json.loads(done.stdout.splitlines()[-1]))
+        table(str(args.against), run_in(args.against, __file__))
 
 
 if __name__ == "__main__":

@@ -376,8 +376,10 @@ def report_stats(
     test: Annotated[str, typer.Option(help="auto (t-test only if both conditions pass Shapiro-Wilk), wilcoxon "
                                            "or t.")] = "auto",
     csv_out: Annotated[Optional[Path], typer.Option("--csv", help="Also write the table as CSV to this file.")] = None,
-    json_out: Annotated[bool, typer.Option("--json", help="Print one JSON object (test, W, p, n, critical_value, "
-                                                          "significant, shapiro, units, mean, sd) on stdout.")] = False,
+    json_out: Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout: the test used and its "
+                                                          "statistic ({name, value}), n, p, critical_value, "
+                                                          "significant; each test's full figures under wilcoxon and "
+                                                          "t_test; shapiro, units, mean, sd.")] = False,
 ) -> None:
     """Compare two conditions on one metric, paired by subject and leg."""
     import json

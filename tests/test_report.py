@@ -44,8 +44,9 @@ def test_the_source_table_3_2_gives_the_published_conclusion():
     assert result.exit_code == 0, result.output
     d = json.loads(result.stdout)
     assert d["test"] == "wilcoxon"                      # PD is not normal per the source: its test
-    assert d["W"] == 0 and d["n"] == 6 and d["critical_value"] == 0
+    assert d["statistic"] == {"name": "W", "value": 0} and d["n"] == 6 and d["critical_value"] == 0
     assert d["p"] == pytest.approx(0.03125) and d["significant"] is True
+    assert d["wilcoxon"]["W"] == 0 and d["wilcoxon"]["p"] == d["p"] and d["t_test"] is None
     # FC's mean and SD as printed (3.82, 0.758); PD's printed mean 6.73 does not follow from its rows,
     # which give 6.44 (the SD, 1.68 printed, is 1.70 from the rows)
     assert d["mean"]["FC"] == pytest.approx(3.82, abs=0.006) and d["sd"]["FC"] == pytest.approx(0.758, abs=0.001)
@@ -58,7 +59,7 @@ def test_the_source_table_3_2_gives_the_published_conclusion():
 def test_the_source_table_3_5_is_not_significant():
     d = json.loads(invoke("report", "stats", "--table", TABLES / "table_3_5.csv", "--compare", "FC,PD",
                           "--metric", "final_fitness", "--json", "--test", "wilcoxon").stdout)
-    assert d["W"] == 9 and d["n"] == 6 and d["significant"] is False
+    assert d["statistic"] == {"name": "W", "value": 9} and d["n"] == 6 and d["significant"] is False
     assert d["p"] == pytest.approx(0.84375)
     assert d["mean"]["PD"] == pytest.approx(0.646, abs=0.001)          # ERRATA: printed 0.605
 
@@ -100,20 +101,30 @@ def test_missing_table_and_results_folder_exit_2(tmp_path):
 
 @pytest.fixture(scope="module")
 def trials(tmp_path_factory):
-    """Short regulation trials: subjects S1, S2 (fitted-like models of P1 and P2), both legs, nmpc and pd."""
+    """Short regulation trials: subjects S1, S2 (fitted-like models of P1 and P2), two legs each, nmpc and pd.
+
+    The left leg is another leg: its plant's muscle is 8 % weaker and its quadriceps' threshold 2 mA
+    higher, and every trial has its own sensor-noise seed.
+    """
     root = tmp_path_factory.mktemp("report")
     protocol = root / "short.yaml"
     protocol.write_text(builtin_protocol("regulation-40").read_text().replace("duration_s: 30", "duration_s: 12")
                         .replace("ssrms_s: [10, 30]", "ssrms_s: [10, 12]"), encoding="utf-8")
+    seed = 0
     for sid, plant_name in (("S1", "P1"), ("S2", "P2")):
         plant = load_subject(find_virtual_subject(plant_name))
         knee = replace(plant.knee, theta_eq=math.pi / 2 - SimPlant(plant).rest_angle(), c0=0.9 * plant.knee.c0)
         save_subject(replace(plant, id=sid, knee=knee), root / "subjects" / f"{sid}.yaml")
+        k, stim = plant.knee, plant.stimulation
+        left = replace(plant, knee=replace(k, c0=0.92 * k.c0, c1=0.92 * k.c1, c2=0.92 * k.c2),
+                       stimulation=replace(stim, threshold_mA=stim.threshold_mA + 2.0))
+        save_subject(left, root / "plants" / f"{sid}-LL.yaml")
+        plants = {"RL": find_virtual_subject(plant_name), "LL": root / "plants" / f"{sid}-LL.yaml"}
         for leg in ("RL", "LL"):
             for controller in ("nmpc", "pd"):
-                prepared = prepare_trial(controller, sid, protocol, plant_path=find_virtual_subject(plant_name),
-                                         seed=len(leg) + len(controller), subjects_dir=root / "subjects",
-                                         results_dir=root / "results", leg=leg)
+                seed += 1
+                prepared = prepare_trial(controller, sid, protocol, plant_path=plants[leg], seed=seed,
+                                         subjects_dir=root / "subjects", results_dir=root / "results", leg=leg)
                 run_trial(prepared)
     return root
 
@@ -127,8 +138,19 @@ def test_stats_over_results_files(trials):
                     "ssrms_deg", "--json", "--csv", trials / "out.csv")
     assert result.exit_code == 0, result.output
     d = json.loads(result.stdout)
-    assert d["n"] == 4 and d["W"] == 0                 # the NMPC beats PD on every leg
-    assert d["p"] == pytest.approx(0.125)              # exact two-sided, n = 4: 2/16
+    w = d["wilcoxon"]
+    assert w["n"] == 4 and w["W"] == 0                 # the NMPC beats PD on every leg
+    assert w["p"] == pytest.approx(0.125)              # exact two-sided, n = 4: 2/16
+    # the top level is the test used, with its own statistic, recomputed here from the four pairs
+    diffs = [u["difference"] for u in d["units"]]
+    if d["test"] == "t":
+        from scipy import stats as st
+        ref = st.ttest_rel([u["nmpc"] for u in d["units"]], [u["pd"] for u in d["units"]])
+        assert d["statistic"]["name"] == "t" and d["statistic"]["value"] == pytest.approx(ref.statistic)
+        assert d["p"] == pytest.approx(ref.pvalue) and d["t_test"]["df"] == 3
+    else:
+        assert d["statistic"] == {"name": "W", "value": 0} and d["p"] == pytest.approx(0.125)
+    assert all(x < 0 for x in diffs)
     # the values are the files' own metrics
     by_unit = {(u["subject"], u["leg"]): u for u in d["units"]}
     for r in rows:

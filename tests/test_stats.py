@@ -275,12 +275,19 @@ def test_csv_transcription_against_printed_means(table, metric, printed_fc, prin
 def test_comparison_as_dict_is_json_ready():
     fc, pd = load("table_3_2", "ssrms_deg")
     d = json.loads(json.dumps(compare_paired(fc, pd, names=("FC", "PD")).as_dict()))
-    for key in ("test", "W", "p", "n", "critical_value", "significant", "shapiro", "reason",
-                "median_difference", "rank_biserial", "alpha"):
+    for key in ("test", "statistic", "p", "n", "critical_value", "significant", "shapiro", "reason", "alpha",
+                "wilcoxon", "t_test"):
         assert key in d
+    for key in ("W", "W_plus", "W_minus", "median_difference", "rank_biserial", "n_zero", "method"):
+        assert key in d["wilcoxon"]
+    assert d["test"] == "wilcoxon" and d["statistic"] == {"name": "W", "value": d["wilcoxon"]["W"]}
     assert d["shapiro"]["PD"]["normal"] is False and d["critical_value"] == 0 and d["n"] == 6
     forced = compare_paired(fc, pd, names=("FC", "PD"), test="t").as_dict()
     assert forced["test"] == "t" and forced["critical_value"] == pytest.approx(st.t.ppf(0.975, 5))
+    ref = st.ttest_rel(fc, pd)
+    assert forced["statistic"]["name"] == "t" and forced["statistic"]["value"] == pytest.approx(ref.statistic)
+    assert forced["p"] == pytest.approx(ref.pvalue) and forced["t_test"]["t"] == forced["statistic"]["value"]
+    assert forced["wilcoxon"]["W"] == d["wilcoxon"]["W"]          # the Wilcoxon test beside it, whole
     two = compare_paired([1.0, 2.0], [0.0, 0.5], names=("FC", "PD"))  # too few for Shapiro-Wilk
     assert two.test == "wilcoxon" and two.shapiro == {"FC": None, "PD": None}
     assert "normality cannot be checked" in two.reason

@@ -30,28 +30,36 @@ def test_nmpc_regulates_40_deg_within_1_deg_after_identification(name, identifie
     outcome = trial(identified, name, "nmpc", "regulation-40", tmp_path)
     m = outcome.metrics
     assert m["ssrms_deg"] <= 1.0, m
-    # it did reach the set point, with stimulation, and the solver kept to its budget
+    # it did reach the set point, with stimulation
     assert m["rms_current_mA"] > 10.0
-    assert m["solve_ms"]["iterations_mean"] <= 2.0
-    # the file holds what the metrics were computed from: recompute the steady-state RMS from it
     session = open_session(outcome.results_path)
     step = session.steps["01_regulation"]
+    # the solver kept to its budget (2 iterations) and used it, sample by sample, as the file records
+    iterations = step.columns["est_iterations"][1:]
+    assert iterations.max() == 2 and iterations.min() >= 1
+    assert m["solve_ms"]["iterations_mean"] == pytest.approx(float(np.mean(iterations)))
+    # the steady-state RMS error recomputed from the raw encoder counts, the rig's calibration and the
+    # subject file's theta_eq, against the protocol's set point (40 deg from 5 s), over Table 4.1's 10-30 s
+    counts = step.columns["encoder_counts"].astype(float)
+    cal = session.attrs["calibration"]
+    knee_rad = (counts - cal["zero_counts"]) * 2 * math.pi / cal["counts_per_rev"]
+    theta_deg = np.degrees(math.pi / 2 - knee_rad - outcome.prepared.subject.knee.theta_eq)
     t = step.columns["t_s"] - step.columns["t_s"][0]
     window = (t >= 10.0) & (t < 30.0)
-    error = step.columns["theta_deg"][window] - step.columns["theta_ref_deg"][window]
-    assert math.sqrt(np.mean(error ** 2)) == pytest.approx(m["ssrms_deg"], rel=1e-9)
-    assert np.all(step.columns["theta_ref_deg"][window] == pytest.approx(40.0))
+    assert math.sqrt(np.mean((theta_deg[window] - 40.0) ** 2)) == pytest.approx(m["ssrms_deg"], rel=1e-6)
     assert session.attrs["status"] == "complete"
     assert session.attrs["metrics"]["summary"]["ssrms_deg"] == pytest.approx(m["ssrms_deg"])
 
 
-def test_nmpc_chapter4_formulation_is_available_and_reported(identified, tmp_path):
-    """The published formulation runs too; without the offset-free correction a fitted model leaves an offset."""
-    default = trial(identified, "P1", "nmpc", "regulation-40", tmp_path).metrics
-    plain = trial(identified, "P1", "nmpc", "regulation-40", tmp_path, formulation="chapter4",
+@pytest.mark.parametrize("name", ["P1", "P2", "P3"])
+def test_nmpc_chapter4_formulation_is_available_and_reported(name, identified, tmp_path):
+    """The published formulation runs too; without the offset-free correction a fitted model leaves an offset
+    (the README: 1.5-6.4 deg on P1-P3, where the default formulation stays within 0.2 deg)."""
+    default = trial(identified, name, "nmpc", "regulation-40", tmp_path).metrics
+    plain = trial(identified, name, "nmpc", "regulation-40", tmp_path, formulation="chapter4",
                   offset_free=False).metrics
-    assert plain["ssrms_deg"] > default["ssrms_deg"]
-    assert plain["ssrms_deg"] < 10.0          # still regulating, as the source's 0.84-1.71 deg show
+    assert plain["ssrms_deg"] > 5 * default["ssrms_deg"]
+    assert 1.0 < plain["ssrms_deg"] < 6.5       # still regulating (the source's 0.84-1.71 deg on people)
 
 
 def test_nmpc_holds_sci1_within_1_deg_for_as_long_as_fes_alone_can(identified, tmp_path):

@@ -243,17 +243,18 @@ def markdown(table: PairedTable, result) -> str:
     w = d["wilcoxon"]
     lines += ["", f"Test: {d['test']} ({d['reason']})"]
     if d["test"] == "t":
-        lines.append(f"paired t = {d['t']:.4g}, df = {d['df']}, p = {d['p']:.4g}, critical |t| at alpha = "
-                     f"{d['alpha']:g}: {d['critical_value']:.4g} -> "
-                     f"{'significant' if d['significant'] else 'not significant'}")
+        t = d["t_test"]
+        lines.append(f"paired t = {t['t']:.4g}, df = {t['df']}, p = {t['p']:.4g}, critical |t| at alpha = "
+                     f"{t['alpha']:g}: {t['critical_value']:.4g} -> "
+                     f"{'significant' if t['significant'] else 'not significant'}")
         lines.append("Wilcoxon signed-rank (the source's test), for comparison:")
     critical = "none (n too small for significance)" if w["critical_value"] is None else f"{w['critical_value']:g}"
     lines.append(f"W = {w['W']:g}, p = {w['p']:.4g} ({w['method']}), n = {w['n']}"
                  + (f" ({w['n_zero']} zero difference(s) dropped)" if w["n_zero"] else "")
                  + f", critical value at alpha = {w['alpha']:g}: {critical} -> "
                  + ("significant" if w["significant"] else "not significant"))
-    lines.append(f"median difference {d['median_difference']:.4g}, matched-pairs rank-biserial r = "
-                 f"{d['rank_biserial']:.3g}")
+    lines.append(f"median difference {w['median_difference']:.4g}, matched-pairs rank-biserial r = "
+                 f"{w['rank_biserial']:.3g}")
     for name, s in d["shapiro"].items():
         lines.append(f"Shapiro-Wilk {name}: W = {s['W']:.4g}, p = {s['p']:.4g} ({'normal' if s['normal'] else 'not normal'})")
     for note in table.notes:
@@ -274,7 +275,7 @@ def write_csv(table: PairedTable, path: str | Path) -> Path:
 
 
 def as_json(table: PairedTable, result) -> dict:
-    """Return the report as a JSON-ready object (the test's fields at the top level)."""
+    """Return the report as a JSON-ready object (the test used at the top level, each test in its block)."""
     a, b = table.conditions
     rows = summary_rows(table)
     return {"metric": table.metric, "conditions": list(table.conditions), **result.as_dict(),

@@ -121,34 +121,27 @@ class Comparison:
         return self.t_test.significant if self.test == "t" else self.wilcoxon.significant
 
     def as_dict(self) -> dict:
-        """Return JSON-ready fields.
+        """Return JSON-ready fields: the test used at the top level, each test's full figures in its own block.
 
-        ``p``, ``critical_value``, ``significant`` and ``n`` belong to the test used (``test``);
-        ``W``, ``median_difference`` and ``rank_biserial`` always come from the Wilcoxon test, whose
-        full result is under ``wilcoxon``; ``t``, ``df``, ``mean_difference`` are None unless the
-        t-test was used (its full result is then under ``t_test``).
+        ``test`` names the test used and ``statistic`` its own statistic (``{"name": "W", "value": ...}``
+        for the Wilcoxon test, ``{"name": "t", ...}`` for the paired t-test); ``n``, ``p``,
+        ``critical_value`` and ``significant`` are that test's. ``wilcoxon`` always holds the Wilcoxon
+        test's result (the source's test: W+, W-, zeros dropped, median difference, rank-biserial...),
+        ``t_test`` the t-test's when it was used, ``shapiro`` each condition's normality test.
         """
         w, t = self.wilcoxon, self.t_test
         used = t if self.test == "t" else w
+        statistic = {"name": "t", "value": t.t} if self.test == "t" else {"name": "W", "value": w.W}
         return {
             "names": list(self.names),
             "test": self.test,
             "reason": self.reason,
             "alpha": self.alpha,
+            "statistic": statistic,
             "n": used.n,
-            "n_pairs": w.n_pairs,
-            "n_zero": w.n_zero,
             "p": used.p,
             "critical_value": used.critical_value,
             "significant": used.significant,
-            "W": w.W,
-            "W_plus": w.W_plus,
-            "W_minus": w.W_minus,
-            "median_difference": w.median_difference,
-            "rank_biserial": w.rank_biserial,
-            "t": t.t if t else None,
-            "df": t.df if t else None,
-            "mean_difference": t.mean_difference if t else None,
             "shapiro": {name: (None if s is None else {"W": s.W, "p": s.p, "normal": s.normal})
                         for name, s in self.shapiro.items()},
             "wilcoxon": w.as_dict(),

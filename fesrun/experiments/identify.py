@@ -160,23 +160,6 @@ def _identified_subject(ident: Identification, subject_id: str, existing: Subjec
     return replace(subject, control=control)
 
 
-def _identified_subject(ident: Identification, subject_id: str, existing: Subject | None, person_max_mA: float,
-                        protocol: Protocol, results_path: Path, plant_control: dict | None = None) -> Subject:
-    """Return the identified subject, with the pulse train its parameters belong to.
-
-    The parameters hold only for the frequency and pulse width they were measured with (section
-    2.2.1); the participant's own current limit carries over from their file.
-    """
-    previous = existing.stimulation if existing is not None else Stimulation(max_mA=person_max_mA)
-    stimulation = replace(previous, frequency_Hz=protocol.stimulation["frequency_Hz"],
-                          pulse_width_us=protocol.stimulation["pulse_width_us"])
-    subject = ident.subject(subject_id, stimulation, _provenance(results_path, protocol, ident.fits))
-    # Controller gains tuned for this participant stay theirs when the model is identified again; a
-    # virtual participant's plant file stands for the person (its gains, like its max_mA).
-    control = existing.control if existing is not None else (plant_control or {})
-    return replace(subject, control=control)
-
-
 def refit_session(results_path: str | Path, subjects_dir: str | Path = "subjects") -> IdentifyOutcome:
     """Fit a recorded identification session again, without stimulating; write the subject file.
 

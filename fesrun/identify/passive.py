@@ -21,14 +21,6 @@ def hold_points(knee_rad, torque_Nm, segment, phase, phase_names) -> tuple[np.nd
     return angles, torques
 
 
-def static_torque(phi, mgl, d1, phi0, d3, d4, d5, d6):
-    r"""Return the held leg's torque on the load cell without stimulation, in N m.
-
-    .. math:: \tau(\phi) = \tau_p(\phi, 0) - m g l_c \cos\phi = d_1(\phi-\phi_0) + d_3e^{d_4\phi} - d_5e^{d_6\phi} - mgl_c\cos\phi
-    """
-    return d1 * (phi - phi0) + d3 * np.exp(d4 * phi) - d5 * np.exp(d6 * phi) - mgl * np.cos(phi)
-
-
 def _design(phi, d4, d6):
     # columns multiply (mgl, d1, k0+, k0-, d3, d5), all >= 0 (k0 = -d1 phi0 = k0+ - k0-)
     one = np.ones_like(phi)

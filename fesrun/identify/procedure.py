@@ -1,8 +1,10 @@
-"""Which fit runs on which step, in which order, and how the fatigue model corrects the others.
+"""The state of one identification: its recorded steps, the fits in force, and how the fatigue model corrects them.
 
-Pass 1 runs as the protocol goes (each step's fit right after it), because later steps use what
-earlier ones found: Test 3 stimulates at Test 1's saturation, Test 5 aims its amplitude with the
-model of Tests 1-4. Pass 1 assumes an unfatigued muscle.
+Pass 1 runs as the protocol goes: each step's kind fits it right after it ran (its ``fit`` hook,
+:mod:`fesrun.protocol.steps`), because later steps use what earlier ones found: Test 3 stimulates
+at Test 1's saturation, Test 5 aims its amplitude with the model of Tests 1-4. The hooks use what
+:class:`Identification` offers (``require``, ``accept``, the values so far, the leg so far, the
+session's timeline). Pass 1 assumes an unfatigued muscle.
 
 Pass 2 runs once pass 1 has a fatigue model: recruitment, activation and fatigue are refitted
 jointly to every isometric record of the session with the fitness integrated from its start (a

@@ -96,12 +96,15 @@ def virtual(name: str) -> Subject:
     return load_subject(find_virtual_subject(name))
 
 
-def identified_frame(model: Subject, plant: Subject) -> Subject:
-    """Return ``model`` with ``theta_eq`` putting its theta = 0 at the plant's relaxed rest angle.
+def identified_frame(model: Subject) -> Subject:
+    """Return ``model`` with ``theta_eq`` putting its theta = 0 at *its own* relaxed rest angle.
 
-    As an identified subject has it (fesrun.control.base: 0 rad is the relaxed rest).
+    As an identified subject has it (fesrun.control.base: 0 rad is the relaxed rest of the fitted
+    passive model -- which, for a model that is off, is not quite where the plant rests).
     """
-    phi_rest = rest_angle(plant.knee)
+    phi_rest = rest_angle(model.knee)
+    if phi_rest is None:
+        raise ValueError(f"{model.id}: the model's relaxed leg has no rest angle")
     return replace(model, knee=replace(model.knee, theta_eq=math.pi / 2 - phi_rest))
 
 
@@ -113,7 +116,7 @@ def mismatched_model(plant: Subject, seed: int, knee_spread: float = 0.2, Ta_fac
     Knee parameters scaled by factors drawn in ``[1 - knee_spread, 1 + knee_spread]`` (seeded),
     ``Ta`` by ``Ta_factor`` (Table 3.1's 2/w = 0.16 s against P1's 0.18 s is 0.89), ``T_f`` and
     ``T_r`` by ``fatigue_factors``, ``mu_min`` raised by ``mu_min_add``, threshold and saturation
-    shifted by the given mA; ``theta_eq`` puts theta = 0 at the plant's rest (see
+    shifted by the given mA; ``theta_eq`` puts theta = 0 at the model's own rest (see
     :func:`identified_frame`). Never the plant itself.
     """
     rng = np.random.default_rng(seed)
@@ -128,7 +131,7 @@ def mismatched_model(plant: Subject, seed: int, knee_spread: float = 0.2, Ta_fac
                    saturation_mA=min(s.max_mA, s.saturation_mA + saturation_mA))
     model = replace(plant, id=f"{plant.id}-model", knee=knee, Ta=plant.Ta * Ta_factor, fatigue=fatigue,
                     stimulation=stim)
-    return identified_frame(model, plant)
+    return identified_frame(model)
 
 
 def identified_model(name: str, variant: str = "A") -> tuple[Subject, Subject]:

@@ -39,7 +39,7 @@ def random_subject(rng: np.random.Generator):
     stim = replace(base.stimulation, threshold_mA=threshold,
                    saturation_mA=float(rng.uniform(threshold + 10.0, base.stimulation.max_mA)))
     subject = replace(base, knee=knee, Ta=float(rng.uniform(0.02, 0.5)), fatigue=fatigue, stimulation=stim)
-    return identified_frame(subject, base)
+    return identified_frame(subject)
 
 
 def random_settings(keys, rng: np.random.Generator) -> dict:
@@ -120,7 +120,7 @@ def test_stimulation_always_in_unit_box(name):
 def test_recovers_after_bad_samples(name):
     """Wild samples in a smooth run: the command stays in the box and, once they stop, is finite again and not stuck at 0."""
     spec = CONTROLLERS[name]
-    subject = identified_frame(virtual("P1"), virtual("P1"))
+    subject = identified_frame(virtual("P1"))
     c = spec.build(subject, 0.01, {k.name: k.default for k in spec.keys})
     c.reset(0.0, 0.0)
     u = 0.0

@@ -36,7 +36,8 @@ def fit(ident, step) -> list:
 def figure(fig, session, step) -> bool:
     """Test 2 (Fig. 2.4): the relaxed leg's torque at each held angle and the fitted passive + gravity torque."""
     from ...analysis import plotting as P
-    from ...identify.passive import static_torque
+    from ...identify.response import knee_from_groups
+    from ...models.knee import relaxed_torque
     knee, torque = P.col(step, "knee_deg"), P.col(step, "torque_Nm")
     holds = P.segments(step, "hold")
     if not holds:
@@ -50,7 +51,8 @@ def figure(fig, session, step) -> bool:
     result = P.session_fit(session, "passive", step)
     if result is not None:
         grid = np.radians(np.linspace(angles.min(), angles.max(), 400))   # beyond, the exponentials explode
-        ax.plot(np.degrees(grid), static_torque(grid, **result["params"]), color=P.MODEL,
+        knee = knee_from_groups(result["params"], alpha=1.0, d2=0.0)          # the static model alone
+        ax.plot(np.degrees(grid), relaxed_torque(grid, knee), color=P.MODEL,
                 label=f"fitted passive + gravity (eq. 2.2), RMS {result['rms']:.3g} N m")
     ax.axhline(0.0, color="0.7", lw=0.8)
     ax.set_xlabel("knee angle \u03c6 (deg, 0 = full extension)")
