@@ -1,3 +1,3 @@
 """fesrun: identify, run and compare FES knee-extension experiments, on a rig or a simulator."""
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"

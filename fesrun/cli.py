@@ -62,7 +62,9 @@ def _print_clamp_counts(counts: dict) -> None:
 def _report_identify(outcome, compare_with_plant: bool = False) -> None:
     from .analysis.plant_comparison import compare
     _print_stale(outcome.stale_marked)
-    console.print(fits_table(outcome.fits, outcome.alternatives))
+    title = ("Identified parameters -- SIMULATED: virtual participant " + outcome.plant.id + ", not a person"
+             if outcome.plant is not None else "Identified parameters")
+    console.print(fits_table(outcome.fits, outcome.alternatives, title))
     for fit in outcome.fits.values():
         for warning in fit.warnings:
             console.print(f"[yellow]warning ({fit.group}):[/] {escape(warning)}")
@@ -278,7 +280,10 @@ def _trial(controller: str, subject: str, protocol: Path | None, plant: Path | N
         typer.echo(json.dumps(json_summary(outcome), default=float))
         return
     _print_stale(outcome.stale_marked)
-    console.print(trial_table(outcome.step_metrics, outcome.deadlines))
+    rig = outcome.prepared.rig
+    title = (f"Trial metrics -- SIMULATED: virtual participant {rig.plant.id}, not a person" if rig.simulated
+             else "Trial metrics")
+    console.print(trial_table(outcome.step_metrics, outcome.deadlines, title))
     for warning in outcome.warnings:
         console.print(f"[yellow]warning:[/] {escape(warning)}")
     _print_clamp_counts(outcome.clamp_counts)

@@ -21,9 +21,10 @@ GROUP_TITLES = {
 }
 
 
-def fits_table(fits: dict[str, FitResult], alternatives: dict[str, FitResult] | None = None) -> Table:
+def fits_table(fits: dict[str, FitResult], alternatives: dict[str, FitResult] | None = None,
+               title: str = "Identified parameters") -> Table:
     """Return the table of fitted values with their fit RMS."""
-    table = Table(title="Identified parameters", title_justify="left")
+    table = Table(title=title, title_justify="left")
     for name, justify in (("group", "left"), ("parameter", "left"), ("value", "right"), ("unit", "left"),
                           ("fit RMS", "right")):
         table.add_column(name, justify=justify)
@@ -176,9 +177,9 @@ def _metric_rows(metrics: dict):
             yield "normalised by the peak of", str(value), ""
 
 
-def trial_table(step_metrics: dict, deadlines: dict | None = None) -> Table:
+def trial_table(step_metrics: dict, deadlines: dict | None = None, title: str = "Trial metrics") -> Table:
     """Return the table of a trial's metrics, one block per step, and the run's deadlines."""
-    table = Table(title="Trial metrics", title_justify="left")
+    table = Table(title=title, title_justify="left")
     for name, justify in (("step", "left"), ("metric", "left"), ("value", "right"), ("unit", "left")):
         table.add_column(name, justify=justify)
     for group, metrics in step_metrics.items():
