@@ -12,8 +12,11 @@ An experiment (identify, trial, and the kinds to come) is two halves:
 
 from __future__ import annotations
 
+import sys
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Iterator
 from typing import Protocol as TypingProtocol
 
 import numpy as np
@@ -119,6 +122,25 @@ def run_attrs(setup: SessionSetup) -> dict:
     return attrs
 
 
+SWITCH_INTERVAL_S = 0.001
+
+
+@contextmanager
+def _short_switch_interval() -> Iterator[None]:
+    """Let the loop take the interpreter back within 1 ms (Python's default: 5 ms) while it runs.
+
+    The store's writer thread shares the interpreter with the sampled loop; between bytecodes
+    Python hands it over at most every switch interval, so this bounds how long the writer (or
+    any other thread) can keep a sample of the loop waiting.
+    """
+    previous = sys.getswitchinterval()
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
+    try:
+        yield
+    finally:
+        sys.setswitchinterval(previous)
+
+
 def deadline_summary(late_ms: list[np.ndarray]) -> dict:
     """Return ``{missed, late_p99_ms}`` from every step's ``late_ms`` column."""
     late = np.concatenate(late_ms) if late_ms else np.zeros(0)
@@ -146,7 +168,7 @@ def run_session(setup: SessionSetup, experiment: Experiment, progress: ProgressF
         raise
     runner = Runner(rig, store, protocol.sample_rate_Hz, progress=progress)
     late: list[np.ndarray] = []
-    with guarded_run(rig, store):
+    with guarded_run(rig, store), _short_switch_interval():
         rig.start(stim["frequency_Hz"], stim["pulse_width_us"])
         for step in protocol.steps:
             plan = experiment.plan(step)
