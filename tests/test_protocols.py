@@ -334,7 +334,7 @@ def test_every_step_kind_names_its_keys_and_source():
 
 
 def test_every_step_kind_rejects_an_unknown_key():
-    for i, kind in enumerate(STEP_KINDS):
+    for kind in STEP_KINDS:
         with pytest.raises(ProtocolFileError, match=rf"unknown key steps\[0\]\.{kind}\.bogus_key") as info:
             load(body(f"  - {kind}:\n      bogus_key: 1\n"))
         assert info.value.line == 6

@@ -230,7 +230,8 @@ def subject_figures(results_dir, subject_id: str, out_dir=None) -> list[Path]:
             continue
         for name, fn in (("fitness-comparison", fitness_comparison_figure),
                          ("contractions-comparison", contractions_comparison_figure)):
-            fig = _draw(name, f"subject {subject_id}, protocol {protocol}", lambda fn=fn: fn(sessions))
+            fig = _draw(name, f"subject {subject_id}, protocol {protocol}",
+                        lambda fn=fn, sessions=sessions: fn(sessions))
             if fig is not None:
                 safe = re.sub(r"[^A-Za-z0-9_.-]+", "-", protocol).strip("-.") or "protocol"   # a name from YAML
                 paths += _save(fig, out, f"{subject_id}_{safe}_{name}")
