@@ -232,7 +232,8 @@ class CasadiSolver:
                 raise RuntimeError(f"CasADi knee model differs from KNEE3 at {x}, {u}: {theirs} vs {ours}")
 
     def parameters(self, x0, p, x_des, u_des) -> np.ndarray:
-        return np.concatenate([x0, x_des, [u_des], self.P.ravel(order="F"), p])
+        # the controller hands the solver x_des as one row per grid point (1 x nx when constant)
+        return np.concatenate([x0, np.ravel(x_des), np.ravel(u_des), self.P.ravel(order="F"), p])
 
     def reset(self, u=None) -> None:
         self.U[:] = 0.0 if u is None else u
