@@ -218,6 +218,27 @@ def test_a_controller_error_stops_stimulation_then_the_motor(tmp_path):
     assert step.columns["knee_motor_applied_Nm"][:100] == pytest.approx(3.0)
 
 
+def test_an_actuator_that_fails_to_stop_does_not_keep_the_others_going():
+    """Rig.stop tells every actuator to stop, stimulation first, even when one of them raises; the
+    first failure is raised afterwards."""
+    plant = load_subject(find_virtual_subject("P1"))
+    rig = make_sim_rig(plant, SimRigConfig(), StimulationLimits(60.0, 5000.0), seed=1)
+    broken, motor = Motor(rig), Motor(rig)
+
+    def failing_stop():
+        broken.stop_order.append("broken")
+        raise OSError("serial port gone")
+    broken.stop = failing_stop
+    rig.actuators["broken_motor"], rig.actuators[KNEE_MOTOR.name] = broken, motor
+    rig.start(35.0, 400.0)
+    rig.stimulator.set_pulses(1, 40.0, 400.0)
+    motor.send(3.0)
+    with pytest.raises(OSError, match="serial port gone"):
+        rig.stop()
+    assert rig.stop_order == ["broken", "motor"]
+    assert rig.plant.current_mA == 0.0 and rig.plant.tau_ext_Nm == 0.0
+
+
 def test_a_link_to_an_actuator_the_rig_lacks_is_refused(tmp_path):
     plant = load_subject(find_virtual_subject("P1"))
     rig = make_sim_rig(plant, SimRigConfig(), StimulationLimits(60.0, 5000.0), seed=1)

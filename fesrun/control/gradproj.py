@@ -332,8 +332,14 @@ class GradientProjectionSolver:
             value = np.array(value, dtype=float).reshape(self.model.nu)
             if np.isnan(value).any():
                 raise ValueError(f"{name} must not be NaN")
+        elif name in ("U", "X"):
+            # the compiled entry point checks no types: a trajectory replaced must be one it can take
+            value = np.ascontiguousarray(value, dtype=np.float64)
+            width = self.model.nu if name == "U" else self.model.nx
+            if value.shape != (self.options.n_grid, width):
+                raise ValueError(f"{name} must be {self.options.n_grid} x {width}, not {value.shape}")
         object.__setattr__(self, name, value)
-        if "_args" in self.__dict__ and name in ("Q", "R", "P", "u_min", "u_max"):
+        if "_args" in self.__dict__ and name in ("Q", "R", "P", "u_min", "u_max", "U", "X"):
             self._gather_args()
 
     def _gather_args(self) -> None:

@@ -204,13 +204,18 @@ class Rig:
         self.stimulator.start(frequency_Hz, pulse_width_us)
 
     def stop(self) -> None:
-        """Stop stimulation first, then every other actuator; each stop runs whatever the one before did."""
-        try:
-            self.stimulator.stop()
-        finally:
-            for actuator in self.actuators.values():
-                if actuator.safety is not self.stimulator:
-                    actuator.stop()
+        """Stop stimulation first, then every other actuator; each stop runs whatever the one before did.
+
+        The first failure is raised once every actuator has been told to stop.
+        """
+        failures: list[BaseException] = []
+        for stop in [self.stimulator.stop] + [a.stop for a in self.actuators.values() if a.safety is not self.stimulator]:
+            try:
+                stop()
+            except BaseException as exc:        # a device that fails to stop must not keep the next one going
+                failures.append(exc)
+        if failures:
+            raise failures[0]
 
     def safety_layers(self) -> dict:
         """Return every safety layer by the name of its first actuator (the stimulator's: ``stimulator``)."""

@@ -336,3 +336,22 @@ def test_without_a_writable_cache_the_kernels_compile_in_memory_and_agree(tmp_pa
     cost = module.cost(pb["x0"].copy(), pb["p"], pb["x_des"].copy(), pb["u_des"].copy(), s.Q, s.R, s.P,
                        s.options.h_s, U, np.zeros((n, nx)), np.zeros((n - 1, nx)), np.zeros((2, nx)))
     assert cost == s.cost(pb["x0"], U, pb["p"], pb["x_des"], pb["u_des"])
+
+
+def test_a_replaced_trajectory_is_checked_and_used():
+    """The solver calls its compiled entry point, which checks no types: U and X may be replaced only by
+    arrays of their shape, and the next solve works on the new ones."""
+    pb = problem("knee3", np.random.default_rng(11))
+    s = solver_for(pb)
+    n = s.options.n_grid
+    with pytest.raises(ValueError, match="U must be"):
+        s.U = np.zeros((n + 1, 1))
+    with pytest.raises(ValueError, match="X must be"):
+        s.X = np.zeros((n, 2))
+    s.U = np.full((n, 1), 0.3)
+    replaced = s.U
+    start_cost = s.cost(pb["x0"], replaced.copy(), pb["p"], pb["x_des"], pb["u_des"])
+    stats = s.solve(pb["x0"], pb["p"], pb["x_des"], pb["u_des"], max_iterations=20)
+    assert s.U is replaced and not np.all(replaced == 0.3)      # the solve moved the new trajectory
+    assert stats.cost < start_cost
+    np.testing.assert_allclose(s.X, numpy_states(pb, replaced), rtol=1e-10, atol=1e-12)   # and predicted its states
