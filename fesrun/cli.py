@@ -10,7 +10,8 @@ from rich.console import Console
 from rich.markup import escape
 
 from . import __version__
-from .display import comparison_table, fits_table, format_duration, protocol_progress, summary_table
+from .display import (comparison_table, fits_table, format_duration, protocol_progress, simulated_title,
+                      summary_table)
 from .errors import FesrunError, InputError
 
 app = typer.Typer(
@@ -62,8 +63,7 @@ def _print_clamp_counts(counts: dict) -> None:
 def _report_identify(outcome, compare_with_plant: bool = False) -> None:
     from .analysis.plant_comparison import compare
     _print_stale(outcome.stale_marked)
-    title = ("Identified parameters -- SIMULATED: virtual participant " + outcome.plant.id + ", not a person"
-             if outcome.plant is not None else "Identified parameters")
+    title = simulated_title("Identified parameters", outcome.plant.id if outcome.plant is not None else None)
     console.print(fits_table(outcome.fits, outcome.alternatives, title))
     for fit in outcome.fits.values():
         for warning in fit.warnings:
@@ -281,8 +281,7 @@ def _trial(controller: str, subject: str, protocol: Path | None, plant: Path | N
         return
     _print_stale(outcome.stale_marked)
     rig = outcome.prepared.rig
-    title = (f"Trial metrics -- SIMULATED: virtual participant {rig.plant.id}, not a person" if rig.simulated
-             else "Trial metrics")
+    title = simulated_title("Trial metrics", rig.plant.id if rig.simulated else None)
     console.print(trial_table(outcome.step_metrics, outcome.deadlines, title))
     for warning in outcome.warnings:
         console.print(f"[yellow]warning:[/] {escape(warning)}")
@@ -345,8 +344,12 @@ def controller_settings_cmd(
     """List the controllers' settings."""
     from .control.registry import CONTROLLERS
     from .display import step_kinds_table
-    if controller is not None and controller not in CONTROLLERS:
-        _fail(InputError(f"unknown controller {controller!r}; the controllers are: {', '.join(CONTROLLERS)}"))
+    from .experiments.trial import controller_spec
+    if controller is not None:
+        try:
+            controller_spec(controller)
+        except InputError as exc:
+            _fail(exc)
     kinds = {name: (spec.source, spec.title, spec.keys) for name, spec in CONTROLLERS.items()}
     console.print(step_kinds_table(kinds, controller, title="Controllers and their settings", what="controller",
                                    caption="Set them in a trial protocol (controller: {nmpc: {...}}), in a subject "

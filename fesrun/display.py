@@ -21,6 +21,11 @@ GROUP_TITLES = {
 }
 
 
+def simulated_title(title: str, plant_id: str | None) -> str:
+    """A table's title, marked SIMULATED when a virtual participant (``plant_id``) gave its figures."""
+    return title if plant_id is None else f"{title} -- SIMULATED: virtual participant {plant_id}, not a person"
+
+
 def fits_table(fits: dict[str, FitResult], alternatives: dict[str, FitResult] | None = None,
                title: str = "Identified parameters") -> Table:
     """Return the table of fitted values with their fit RMS."""

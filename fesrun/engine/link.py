@@ -109,14 +109,19 @@ class ControlLink:
         for link in self.actuators:
             if link.name != QUADRICEPS.name:
                 unit = link.actuator.unit
-                tag = unit.replace(" ", "")
-                cols[f"{link.name}_command_{tag}"] = (np.float64, unit, f"{link.name}: what the controller asked for")
-                cols[f"{link.name}_applied_{tag}"] = (np.float64, unit, f"{link.name}: what its safety layer let through")
-                cols[f"{link.name}_clamp"] = (np.int8, "", f"{link.name}: why its safety layer changed the command "
-                                                           f"(0 not)")
+                command, applied, clamp = actuator_columns(link)
+                cols[command] = (np.float64, unit, f"{link.name}: what the controller asked for")
+                cols[applied] = (np.float64, unit, f"{link.name}: what its safety layer let through")
+                cols[clamp] = (np.int8, "", f"{link.name}: why its safety layer changed the command (0 not)")
         for name in self.controller.estimate_names:
             cols[f"est_{name}"] = (np.float64, ESTIMATE_UNITS.get(name, ""), f"controller estimate: {name}")
         return cols
+
+
+def actuator_columns(link: StimulationLink | TorqueLink) -> tuple[str, str, str]:
+    """Return the record columns of an actuator other than the quadriceps: its command, applied value, clamp."""
+    tag = link.actuator.unit.replace(" ", "")
+    return f"{link.name}_command_{tag}", f"{link.name}_applied_{tag}", f"{link.name}_clamp"
 
 
 def missing_actuators(controller_actuators: tuple, offered: dict) -> list[str]:

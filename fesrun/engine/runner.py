@@ -29,7 +29,7 @@ from ..io.store import SessionStore
 from ..protocol.plans import StepPlan
 from ..protocol.schema import Step
 from ..rig.interfaces import Rig
-from .link import ControlLink
+from .link import ControlLink, actuator_columns
 
 ProgressFn = Callable[[Step, float, float], None]   # (step, seconds done in step, step duration s)
 
@@ -160,9 +160,7 @@ class Runner:
         push_col, control_col = cols["disturbance_Nm"], cols["control_ms"]
         # the quadriceps fills the record's own current columns; any other actuator its own three
         stim_link = next((a for a in link.actuators if a.name == QUADRICEPS.name), None)
-        others = [(a, cols[f"{a.name}_command_{a.actuator.unit.replace(' ', '')}"],
-                   cols[f"{a.name}_applied_{a.actuator.unit.replace(' ', '')}"], cols[f"{a.name}_clamp"])
-                  for a in link.actuators if a is not stim_link]
+        others = [(a, *(cols[name] for name in actuator_columns(a))) for a in link.actuators if a is not stim_link]
         applied = {a.name: 0.0 for a in link.actuators}     # what each applied, in the controller's units
         append, n, duration = record.append, plan.n, plan.n * dt
         to_theta = link.theta_rad

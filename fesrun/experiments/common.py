@@ -11,6 +11,7 @@ import secrets
 from dataclasses import dataclass
 from pathlib import Path
 
+from ..engine.link import missing_actuators
 from ..errors import InputError
 from ..io.rigs import load_rig_description
 from ..io.subjects import find_virtual_subject, load_subject
@@ -94,7 +95,7 @@ def prepare_rig(rig_path: str | Path | None, subject_id: str, plant_path: str | 
 
 def check_actuators(controller: str, needed: tuple, rig: RigDescription, rig_path: str | Path | None) -> None:
     """Refuse a controller that drives an actuator the rig doesn't have (before anything starts)."""
-    missing = [name for name in needed if name not in rig.actuators]
+    missing = missing_actuators(needed, rig.actuators)
     if missing:
         where = rig_path if rig_path is not None else "the built-in simulated rig"
         raise InputError(f"the {controller} controller drives {', '.join(missing)}, which {where} doesn't have "

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from ..control.base import Controller
-from ..control.registry import CONTROLLERS
+from ..control.registry import CONTROLLERS, ControllerSpec
 from ..engine.link import control_link
 from ..engine.runner import ProgressFn
 from ..engine.session import SessionSetup, run_session
@@ -86,6 +86,13 @@ class TrialOutcome:
     deadlines: dict = field(default_factory=dict)
 
 
+def controller_spec(name: str) -> ControllerSpec:
+    """Return the registered controller ``name``; raise :class:`InputError` (exit 2) for an unknown one."""
+    if name not in CONTROLLERS:
+        raise InputError(f"unknown controller {name!r}; the controllers are: {', '.join(CONTROLLERS)}")
+    return CONTROLLERS[name]
+
+
 def controller_settings(name: str, subject: Subject, subject_path: Path, protocol: Protocol,
                         overrides: dict | None = None) -> tuple[dict, dict]:
     """Return a controller's settings and where each came from: defaults < subject file < protocol < ``--set``.
@@ -99,9 +106,7 @@ def controller_settings(name: str, subject: Subject, subject_path: Path, protoco
     InputError
         An unknown controller or setting, or a value out of range.
     """
-    if name not in CONTROLLERS:
-        raise InputError(f"unknown controller {name!r}; the controllers are: {', '.join(CONTROLLERS)}")
-    keys = CONTROLLERS[name].keys
+    keys = controller_spec(name).keys
     settings = {k.name: k.default for k in keys}
     source = {k.name: "default" for k in keys}
     proto_doc = load_document(protocol.path, ProtocolFileError, protocol.text)
@@ -153,9 +158,7 @@ def prepare_trial(controller: str, subject_id: str, protocol_path: str | Path | 
 
     Raises :class:`InputError` (exit 2) on any problem: nothing has been opened or stimulated.
     """
-    if controller not in CONTROLLERS:
-        raise InputError(f"unknown controller {controller!r}; the controllers are: {', '.join(CONTROLLERS)}")
-    spec = CONTROLLERS[controller]
+    spec = controller_spec(controller)
     check_subject_id(subject_id)
     subjects_dir, results_dir = Path(subjects_dir), Path(results_dir)
     check_folders({"--results": results_dir})
@@ -294,7 +297,7 @@ def describe_controller(controller: str, subject_id: str, at_deg: float = 40.0, 
     settings, source = controller_settings(controller, subject, subject_path, protocol, overrides)
     out: dict = {"controller": controller, "subject": subject.id, "subject_file": str(subject_path),
                  "settings": settings, "settings_source": source}
-    spec = CONTROLLERS[controller]
+    spec = controller_spec(controller)
     if spec.describe is not None:
         out["linearization"] = spec.describe(subject, settings, math.radians(at_deg), subject_path)
     return out
