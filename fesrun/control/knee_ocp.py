@@ -27,7 +27,7 @@ from scipy.linalg import solve_continuous_are
 
 from ..actuators import QUADRICEPS
 from ..models import core
-from ..models.core import N_LEG, TA, THETA_EQ
+from ..models.core import HALF_PI, N_LEG, TA, THETA_EQ
 from ..models.knee import KneeParams
 from ..models.subject import Subject
 from .gradproj import OcpModel
@@ -35,7 +35,6 @@ from .gradproj import OcpModel
 # the leg's parameter vector (fesrun.models.core), then the two entries only the prediction models have
 TAU_D, MU_CONST = N_LEG, N_LEG + 1
 N_PARAMS = N_LEG + 2
-HALF_PI = 0.5 * math.pi
 
 
 def parameter_vector(subject: Subject, tau_d_Nm: float = 0.0, fitness: float = 1.0) -> np.ndarray:
@@ -52,7 +51,7 @@ def knee3_f(x, u, p, dx):
     """Eq. 4.6: [theta_dot, theta_ddot, (u - a)/Ta] with the fitness held at p[MU_CONST]."""
     dx[0] = x[1]
     dx[1] = core.shank_accel(x[0], x[1], x[2], p[MU_CONST], p[TAU_D], p, True)
-    dx[2] = (u[0] - x[2]) / p[TA]
+    dx[2] = core.activation_rate(u[0], x[2], p)
 
 
 @nb.njit(inline="always")
@@ -78,7 +77,7 @@ def knee4_f(x, u, p, dx):
     """Eq. 4.6 with the fitness state of eq. 3.6: [theta_dot, theta_ddot, a_dot, mu_dot]."""
     dx[0] = x[1]
     dx[1] = core.shank_accel(x[0], x[1], x[2], x[3], p[TAU_D], p, True)
-    dx[2] = (u[0] - x[2]) / p[TA]
+    dx[2] = core.activation_rate(u[0], x[2], p)
     dx[3] = core.fatigue_rate(x[2], x[3], p)
 
 

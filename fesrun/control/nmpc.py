@@ -40,12 +40,13 @@ from ..actuators import QUADRICEPS
 from ..errors import InputError
 from ..models import current_for_stimulation
 from ..models.knee import KneeParams
+from ..models.leg import STATE_NAMES
 from ..models.subject import Subject
 from ..settings import Key
 from .base import Command, Reference, clip_unit, plausible_angle, plausible_reference
 from .estimators import MuscleEstimator, VelocityFilter
 from .gradproj import ADAPTIVE, LINE_SEARCHES, GradientProjectionSolver, SolverOptions
-from .knee_ocp import (KNEE3, KNEE4, MU_CONST, TAU_D, Equilibrium, closed_loop_poles, equilibrium,
+from .knee_ocp import (KNEE3, KNEE4, TAU_D, Equilibrium, closed_loop_poles, equilibrium,
                        interpolate_table, jacobians_at, parameter_vector, required_activation, terminal_weight)
 from .observer import DisturbanceObserver
 
@@ -134,7 +135,7 @@ def linearize(subject: Subject, settings: dict, theta_rad: float, fitness: float
     Q, R = weights(settings)
     P = terminal_weight(A, B, Q, R) if settings["terminal_weight"] == "riccati" else np.zeros_like(Q)
     poles = closed_loop_poles(A, B, R, P)
-    names = ("theta", "theta_dot", "activation", "fitness")[:model.nx]
+    names = STATE_NAMES[:model.nx]
     return Linearization(eq, x_des, eq.u, A, B, Q, R, P, poles, names)
 
 
@@ -233,7 +234,7 @@ class NMPCController:
         self.muscle = MuscleEstimator(dt_s, subject.Ta, subject.fatigue)
         self.observer = DisturbanceObserver(self.knee, dt_s, settings["observer_bandwidth_rad_s"])
         self.velocity = VelocityFilter(dt_s, settings["velocity_cutoff_Hz"])
-        self.p = parameter_vector(subject)
+        self.p = parameter_vector(subject)              # KNEE3's constant fitness stays 1: chapter 4's fresh muscle
         self._x0 = np.zeros(self.model.nx)
         self._x_des = np.zeros((1, self.model.nx))      # one row: the solver's constant target, taken as it is
         self.estimate_names = ("velocity_rad_s", "activation", "fitness", "disturbance_Nm", "u_des",
@@ -273,7 +274,6 @@ class NMPCController:
             self.infeasible_set_points.append(theta_ref)
         self.terminal.into(theta_ref, mu_model, self.solver.P)
         p[TAU_D] = tau_d
-        p[MU_CONST] = 1.0
         x0, x_des = self._x0, self._x_des[0]
         x0[0], x0[1], x0[2] = theta_rad, velocity, a
         x_des[0], x_des[1], x_des[2] = theta_ref, 0.0, a_eq

@@ -27,19 +27,25 @@ import yaml
 
 from ..errors import InputError, SubjectFileError
 from ..models import FatigueParams, KneeParams
-from ..models.subject import Stimulation, Subject
+from ..models.subject import PARAM_UNITS, Stimulation, Subject
 from ..settings import Key
 from .yamlio import Document, check_mapping, load_document
 
-_KNEE_HELP = {
-    "alpha": "1/J in 1/(kg m^2)", "beta": "m g l_c / J in 1/s^2", "theta_eq": "rad",
-    "phi0": "rad", "d1": "N m", "d2": "N m s/rad", "d3": "N m", "d4": "1/rad", "d5": "N m",
-    "d6": "1/rad", "c0": "N m", "c1": "N m/rad", "c2": "N m/rad^2", "c3": "s/rad",
-    "c4": "eccentric plateau of eq. 2.5, dimensionless",
-}
+_KNEE_MEANING = {"alpha": "1/J", "beta": "m g l_c / J", "c4": "eccentric plateau of eq. 2.5"}
+
+
+def _knee_help(name: str) -> str:
+    """The help of a knee parameter: what it is, where the name doesn't say, and its unit (PARAM_UNITS)."""
+    unit = PARAM_UNITS[name]
+    meaning = _KNEE_MEANING.get(name)
+    if meaning is None:
+        return unit
+    return f"{meaning} in {unit}" if unit else f"{meaning}, dimensionless"
+
+
 _POSITIVE = {"alpha", "beta", "d2"}
 KNEE_KEYS = [Key(name, "number", required=name != "c4", lo=0.0 if name in _POSITIVE else None,
-                 lo_open=name in _POSITIVE, help=_KNEE_HELP[name])
+                 lo_open=name in _POSITIVE, help=_knee_help(name))
              for name in KneeParams.names()]
 ACTIVATION_KEYS = [Key("Ta", "number", required=True, lo=0.0, lo_open=True, hi=10.0,
                        help="activation time constant in s")]
@@ -163,8 +169,8 @@ def subject_text(subject: Subject) -> str:
 def save_subject(subject: Subject, path: str | Path, history_dir: str | Path | None = None) -> Path:
     """Write ``subject`` to ``path`` atomically, keeping any previous version.
 
-    The previous file, if any, is moved to ``history_dir/<id>/<mtime>.yaml`` (default
-    ``<path's folder>/history``) before the new one takes its place, so nothing is lost.
+    The previous file, if any, is copied to ``history_dir/<id>/<mtime>.yaml`` (default
+    ``<path's folder>/history``) before the new one replaces it in one step, so nothing is lost.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -1,4 +1,4 @@
-"""The physics: parameter dataclasses and pure, vectorised dynamics (numpy only)."""
+"""The physics: parameter dataclasses and the vectorised dynamics, on one compiled definition (:mod:`.core`)."""
 
 from .activation import activation_response, current_for_stimulation, normalized_stimulation
 from .fatigue import FatigueParams, fatigue_rate, fitness_response

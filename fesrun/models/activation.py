@@ -48,11 +48,6 @@ def _number_or_array(value) -> ArrayLike:
     return float(value) if value.ndim == 0 else value
 
 
-def activation_rate(u: ArrayLike, a: ArrayLike, Ta: float) -> ArrayLike:
-    r"""Return :math:`\dot a = (u - a)/T_a` of eq. 2.6 in 1/s (``Ta`` in s)."""
-    return (u - a) / Ta
-
-
 def activation_response(u: np.ndarray, dt_s: ArrayLike, Ta: float, a0: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     r"""Return the activation at each sample and its mean over each interval, for a held input.
 

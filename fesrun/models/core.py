@@ -7,8 +7,8 @@ vector (:func:`leg_vector`, layout below). The same functions serve
   (each function here takes floats or numpy arrays alike),
 * the simulator's inner loop (:func:`rk4_free`, :func:`rk4_muscle`: a whole sample interval in
   one call) and the fits' forward model (:func:`simulate_held`),
-* the NMPC's prediction models and Jacobians (:mod:`fesrun.control.knee_ocp`) and its disturbance
-  observer, which numba inlines into their own compiled loops.
+* the NMPC's prediction models and Jacobians (:mod:`fesrun.control.knee_ocp`, which numba
+  inlines into the solver's compiled loops) and its disturbance observer.
 
 Shank equation (ERRATA "Sign of the passive torque"), theta direction, extension positive:
 
@@ -32,7 +32,7 @@ import numba as nb
 import numpy as np
 
 (ALPHA, BETA, THETA_EQ, PHI0, D1, D2, D3, D4, D5, D6, C0, C1, C2, C3, C4, TA, TF, TR, MU_MIN) = range(19)
-N_LEG = 19
+N_LEG = MU_MIN + 1
 HALF_PI = 0.5 * math.pi
 
 
@@ -130,7 +130,7 @@ def _psi_v(phi_dot, p, linear):
     lin = 1.0 + p[C3] * phi_dot
     if linear:
         return lin, p[C3] + 0.0 * lin
-    return np.minimum(np.maximum(0.0, lin), p[C4]), p[C3] * ((lin > 0.0) & (lin < p[C4]))
+    return torque_velocity(phi_dot, p), torque_velocity_slope(phi_dot, p)
 
 
 @nb.njit(cache=True, inline="always")
@@ -201,7 +201,7 @@ def static_activation(phi, mu, tau_d, p):
 
 @nb.njit(cache=True, inline="always")
 def _derivatives(x0, x1, x2, x3, u, tau_ext, p):
-    return (x1, shank_accel(x0, x1, x2, x3, tau_ext, p, False), (u - x2) / p[TA], fatigue_rate(x2, x3, p))
+    return (x1, shank_accel(x0, x1, x2, x3, tau_ext, p, False), activation_rate(u, x2, p), fatigue_rate(x2, x3, p))
 
 
 @nb.njit(cache=True)
@@ -232,13 +232,13 @@ def rk4_muscle(x, u, h, m, p):
     a, mu = x[2], x[3]
     h2, h6 = 0.5 * h, h / 6.0
     for _ in range(m):
-        ka1, km1 = (u - a) / p[TA], fatigue_rate(a, mu, p)
+        ka1, km1 = activation_rate(u, a, p), fatigue_rate(a, mu, p)
         a2, m2 = a + h2 * ka1, mu + h2 * km1
-        ka2, km2 = (u - a2) / p[TA], fatigue_rate(a2, m2, p)
+        ka2, km2 = activation_rate(u, a2, p), fatigue_rate(a2, m2, p)
         a3, m3 = a + h2 * ka2, mu + h2 * km2
-        ka3, km3 = (u - a3) / p[TA], fatigue_rate(a3, m3, p)
+        ka3, km3 = activation_rate(u, a3, p), fatigue_rate(a3, m3, p)
         a4, m4 = a + h * ka3, mu + h * km3
-        ka4, km4 = (u - a4) / p[TA], fatigue_rate(a4, m4, p)
+        ka4, km4 = activation_rate(u, a4, p), fatigue_rate(a4, m4, p)
         a += h6 * (ka1 + 2.0 * (ka2 + ka3) + ka4)
         mu += h6 * (km1 + 2.0 * (km2 + km3) + km4)
     x[2], x[3] = a, mu

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import core
 from .activation import activation_response, normalized_stimulation
 from .knee import ArrayLike
 from .recurrence import solve_linear_recurrence
@@ -37,7 +38,9 @@ def fatigue_rate(a: ArrayLike, mu: ArrayLike, p: FatigueParams) -> ArrayLike:
 
     ``a`` is the muscle activation in [0, 1] (eq. 6.6 writes it :math:`a_{ke}`; eq. 3.6 ``x``).
     """
-    return (p.mu_min - mu) * a / p.T_f + (1.0 - mu) * (1.0 - a) / p.T_r
+    vector = np.full(core.N_LEG, np.nan)          # only the fatigue entries: eq. 3.6 reads nothing else
+    vector[core.TF], vector[core.TR], vector[core.MU_MIN] = p.T_f, p.T_r, p.mu_min
+    return core.fatigue_rate(a, mu, vector)
 
 
 def fitness_response(a_mean: np.ndarray, dt_s: ArrayLike, p: FatigueParams, mu0: float = 1.0) -> np.ndarray:

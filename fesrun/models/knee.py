@@ -27,7 +27,6 @@ simulator, the fits' forward model and the NMPC use that definition too.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, fields, replace
 from functools import cached_property
 
@@ -35,7 +34,7 @@ import numpy as np
 
 from . import core
 
-HALF_PI = 0.5 * math.pi
+HALF_PI = core.HALF_PI
 ArrayLike = float | np.ndarray    # a value or an array of values
 
 
@@ -231,7 +230,7 @@ def static_stimulation_for_angle(phi: ArrayLike, p: KneeParams, fitness: float =
     Values outside [0, 1] mean the angle can't be held (it is flexed past rest, or beyond the
     muscle's strength).
     """
-    return -relaxed_torque(phi, p) / (torque_length(phi, p) * fitness)
+    return core.static_activation(phi, fitness, 0.0, p.vector)
 
 
 STANDARD_GRAVITY = 9.80665   # m/s^2

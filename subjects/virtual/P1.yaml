@@ -1,6 +1,6 @@
 # Virtual participant P1: the source's Participant 1 (able-bodied, male).
 # Knee, activation and recruitment: Table 2.1. Fatigue: Table 3.1, subject 1, right leg.
-# Units: see fesrun/subjects.py. Table 3.1's w = 12.5 Hz would give Ta = 2/w = 0.16 s (ERRATA,
+# Units: see fesrun/io/subjects.py. Table 3.1's w = 12.5 Hz would give Ta = 2/w = 0.16 s (ERRATA,
 # eq. 3.4); the plant keeps Table 2.1's 0.18 s.
 id: P1
 description: Able-bodied participant 1 of the source (virtual).
