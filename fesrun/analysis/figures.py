@@ -49,7 +49,7 @@ from ..protocol.kinds import StepFigure
 from ..protocol.registry import STEP_KINDS
 from ..protocol.steps import contraction
 from . import plotting as P
-from .metrics import normalized_torque_time_integral, peak_torque
+from .metrics import normalized_torque_time_integral
 from .plotting import DPI, WIDTH_IN
 
 if TYPE_CHECKING:
@@ -113,11 +113,10 @@ def contractions_comparison_figure(sessions: list[SessionData]) -> "Figure | Non
     curves = []
     for s in sessions:
         for step in P.steps_of_kind(s, contraction.KIND.name):
-            ref = contraction.reference_contraction(s, step)
-            if ref is not None:
-                peak = peak_torque(contraction.normalised_contraction(ref)[1])
-                t, y = contraction.normalised_contraction(step)
-                if peak > 0 and t.size > 1:
+            if contraction.reference_contraction(s, step) is not None:
+                pair = contraction.normalised_to_reference(s, step)
+                if pair is not None:
+                    _, _, _, t, y, peak = pair
                     curves.append((s, t, y / peak, normalized_torque_time_integral(t, y, peak)))
                 break
     if len(curves) < 2:
@@ -132,7 +131,6 @@ def contractions_comparison_figure(sessions: list[SessionData]) -> "Figure | Non
     P.figure_legend(fig, ncols=2)
     _comparison_title(fig, "Contractions after the task compared (cf. Fig. 4.5(c))", [s for s, _, _, _ in curves])
     return fig
-
 
 
 # --- which figures a session has, and saving them ---------------------------------------------

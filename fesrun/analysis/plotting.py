@@ -12,13 +12,13 @@ matplotlib is imported by :func:`new_figure`, so that reading this module costs 
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..identify.response import knee_from_groups
+from .metrics import rms as rms_of
 from ..io.store import SessionData, StepData
 from ..models import FatigueParams, LegParams, normalized_stimulation
 from ..models.fatigue import activation_and_fitness
@@ -208,8 +208,8 @@ def figure_legend(fig: "Figure", ncols: int = 3) -> None:
 
 
 def rms(a, b) -> float:
-    d = np.asarray(a, float) - np.asarray(b, float)
-    return float(np.sqrt(np.mean(d * d))) if d.size else math.nan
+    """Return the RMS difference of ``a`` and ``b``."""
+    return rms_of(np.asarray(a, float) - np.asarray(b, float))
 
 
 def step_metrics(session: SessionData, step: StepData) -> dict:

@@ -23,8 +23,6 @@ import numpy as np
 from ..errors import InputError
 from ..io.store import decode_attr, open_session
 
-UNIT_KEYS = ("subject", "leg")
-
 
 @dataclass(frozen=True)
 class MetricRow:

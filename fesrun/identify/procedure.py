@@ -33,7 +33,7 @@ from ..models.fatigue import activation_and_fitness
 from .joint import SHARED, IsometricRecord, fit_isometric_joint
 from .recruitment import settled_lead
 from .response import knee_from_groups
-from .result import FitResult
+from .result import PASS2, FitResult
 from .sinusoid import fit_torque_velocity
 
 
@@ -284,7 +284,7 @@ class Identification:
         self.alternatives["isometric_joint"] = joint
         self.values.update(joint.params)
         amps, rec_rms = joint.extra["amplitudes_Nm"], joint.extra["record_rms"]
-        method = "pass 2: " + joint.method
+        method = PASS2 + joint.method
         if ramp is not None:
             old = self.fits["recruitment"]
             fit = FitResult("recruitment", {k: joint.params[k] for k in ("threshold_mA", "saturation_mA")},
@@ -297,7 +297,7 @@ class Identification:
             normalised = float(np.sqrt(np.mean([(rec_rms[n] / amps[n]) ** 2 for n in names])))
             self.accept(FitResult("activation", {"Ta": joint.params["Ta"]}, normalised, "", method), iso)
             tl = fit_torque_length([joint.extra["knee_rad"][n] for n in names], [amps[n] for n in names])
-            tl.method = "pass 2: " + tl.method + " of the joint fit's amplitudes"
+            tl.method = PASS2 + tl.method + " of the joint fit's amplitudes"
             self.accept(tl, iso)
         fat = FitResult("fatigue", {k: joint.params[k] for k in ("T_f", "T_r", "mu_min")}, rec_rms["fatigue"], "N m",
                         method, extra={**self.fits["fatigue"].extra, "peak_torque_Nm": amps["fatigue"]})

@@ -4,6 +4,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+PASS2 = "pass 2: "      # how a method of the joint second pass begins (Identification.refine)
+
+
+def is_pass2(method: str) -> bool:
+    """True when a fit's ``method`` says the joint second pass made it (fatigue accounted for)."""
+    return str(method).startswith(PASS2)
+
 
 @dataclass
 class FitResult:

@@ -4,10 +4,12 @@ Each kind is a module under :mod:`fesrun.protocol.steps` that builds one :class:
 settings, the checks of those settings, what it identifies for later steps, how it compiles to a
 sampled plan, and, where it has them, its fit (identification), its metrics (trials) and its
 figures (reports). :data:`fesrun.protocol.registry.STEP_KINDS` lists them; registering a kind is
-one entry there. Nothing else in fesrun names a kind.
+one entry there. Two places still name particular kinds, for what spans several steps: the
+identification's joint second pass (:meth:`fesrun.identify.procedure.Identification.refine`, over
+the ramp, isometric, fatigue and sinusoid steps) and the comparison figures across trials
+(:mod:`fesrun.analysis.figures`, with the contraction kind's functions).
 
-The hooks that need scipy or matplotlib import them when they run, so that checking a protocol
-loads neither.
+The figure hooks import matplotlib when they run, so that checking a protocol doesn't load it.
 """
 
 from __future__ import annotations
@@ -37,8 +39,9 @@ class StepFigure:
     height_in : float
         Height in inches (every figure is :data:`fesrun.analysis.plotting.WIDTH_IN` wide).
     draw : callable
-        ``draw(session, step) -> Figure | None``: from a :class:`fesrun.io.store.SessionData` and
-        one of its :class:`~fesrun.io.store.StepData`; ``None`` when the step holds nothing to draw.
+        ``draw(fig, session, step) -> bool``: draws into the empty matplotlib ``fig`` from a
+        :class:`fesrun.io.store.SessionData` and one of its :class:`~fesrun.io.store.StepData`;
+        False when the step holds nothing to draw.
     applies : callable, optional
         ``applies(step) -> bool``: draw only the steps it is true for (a closed-loop step is a
         "tracking" or a "regulation" figure by its reference).
@@ -46,7 +49,7 @@ class StepFigure:
 
     name: str
     height_in: float
-    draw: Callable[[Any, Any], Any]
+    draw: Callable[[Any, Any, Any], bool]
     applies: Callable[[Any], bool] | None = None
 
 
@@ -125,6 +128,12 @@ def fail(doc: "Document", where: tuple, key: str, message: str, sub: tuple = ())
     doc.fail(at, f"{format_path(at)}: {message}")
 
 
+def check_not_longer(doc: "Document", where: tuple, p: dict, part: str, whole: str) -> None:
+    """Fail (``file:line``) where duration setting ``part`` is longer than setting ``whole`` of the same step."""
+    if p[part] > p[whole]:
+        fail(doc, where, part, f"{part} = {p[part]:g} is longer than {whole} = {p[whole]:g}")
+
+
 def duration_key(name: str, default, help_: str, lo: float = 0.0, lo_open: bool = True, hi: float = 3600.0,
                  required: bool = False) -> Key:
     """Return a duration setting in s (``*_s``: the schema checks it is a whole number of samples)."""
@@ -133,3 +142,12 @@ def duration_key(name: str, default, help_: str, lo: float = 0.0, lo_open: bool 
 
 KNEE_RANGE = dict(lo=-5.0, hi=120.0)     # anatomical knee angles a protocol may name, deg
 LEVELS = ("saturation", "threshold")     # currents a step may name instead of a number
+
+
+def named_level(kind: StepKind, params: dict) -> tuple[str, str] | None:
+    """Return ``(setting, level)`` where a step's current setting names a level (``saturation``), else None."""
+    for key in kind.keys:
+        value = params.get(key.name)
+        if key.choices == LEVELS and isinstance(value, str):
+            return key.name, value
+    return None

@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Callable
 import numpy as np
 
 from ..errors import InputError
+from .kinds import named_level
 
 if TYPE_CHECKING:
     from .schema import Protocol, Step
@@ -215,10 +216,11 @@ def summarize(protocol: Protocol) -> ProtocolSummary:
         duration = plan.duration_s(protocol.sample_rate_Hz)
         numeric = plan.current_mA[np.isfinite(plan.current_mA)]
         peak = float(numeric.max()) if numeric.size else 0.0
-        level = step.params.get("current_mA")
+        named = named_level(step.spec, step.params)
         if plan.closed_loop:
             text = "controller (<= saturation)"
-        elif isinstance(level, str):
+        elif named is not None:
+            level = named[1]
             text = f"{level} (<= {protocol.stimulation['max_mA']:g} mA)"
             symbolic.add(level)
         elif np.isnan(plan.current_mA).any():

@@ -27,12 +27,11 @@ from ..errors import ProtocolFileError
 from ..io.subjects import PULSE_KEYS
 from ..io.yamlio import Document, check_mapping, format_path, load_document
 from ..settings import Key
-from .kinds import IDENTIFY, LEVELS, TRIAL, StepKind
+from .kinds import IDENTIFY, TRIAL, StepKind, named_level
 from .registry import STEP_KINDS
 
 # What the subject file's identified model gives every step that needs an earlier step's fit.
 NEEDS_RECRUITMENT, NEEDS_MODEL = "recruitment", "model"
-EXPERIMENTS = (IDENTIFY, TRIAL)
 
 STIMULATION_KEYS = [
     Key("channel", "int", default=1, lo=1, hi=8, help="stimulator channel of the quadriceps"),
@@ -156,12 +155,12 @@ def _check_dependencies(doc: Document, steps: list[Step], known: set[str]) -> No
     have = set(known)
     for step in steps:
         where = ("steps", step.index, step.kind)
-        for key in step.spec.keys:
-            level = step.params.get(key.name)
-            if key.choices == LEVELS and isinstance(level, str) and NEEDS_RECRUITMENT not in have:
-                doc.fail(where + (key.name,),
-                         f"{format_path(where + (key.name,))} = {level}, but no earlier threshold_ramp step "
-                         f"identifies it and the subject file has no {level}_mA")
+        named = named_level(step.spec, step.params)
+        if named is not None and NEEDS_RECRUITMENT not in have:
+            setting, level = named
+            doc.fail(where + (setting,),
+                     f"{format_path(where + (setting,))} = {level}, but no earlier threshold_ramp step "
+                     f"identifies it and the subject file has no {level}_mA")
         missing = (step.spec.needs(step.params) if step.spec.needs is not None else set()) - have
         if missing and NEEDS_MODEL not in have:
             doc.fail(where, f"{format_path(where)} {step.spec.needs_reason}, but no earlier step identifies "

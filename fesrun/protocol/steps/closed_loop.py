@@ -12,6 +12,7 @@ import math
 
 import numpy as np
 
+from ...analysis.metrics import window_mask
 from ...settings import Key
 from ..kinds import TRIAL, StepFigure, StepKind, duration_key, fail
 from ..plans import ReferencePlan
@@ -145,7 +146,7 @@ def compile_plan(p: dict, b, ctx, dry: bool) -> dict:
         windows["transient"] = tuple(p["transient_s"])
     disturbance = np.zeros(n)
     for pulse in p["disturbances"]:
-        disturbance[(t >= pulse["at_s"] - 1e-9) & (t < pulse["at_s"] + pulse["duration_s"] - 1e-9)] += pulse["torque_Nm"]
+        disturbance[window_mask(t, (pulse["at_s"], pulse["at_s"] + pulse["duration_s"]))] += pulse["torque_Nm"]
     b.add_controlled(n, segment, "control")
     b.reference = ReferencePlan(theta, theta_dot, theta_ddot, disturbance, p["added_mass_kg"], p["model_knows_mass"],
                                 windows)

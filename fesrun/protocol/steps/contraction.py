@@ -68,6 +68,25 @@ def reference_contraction(session, step):
     return found[0] if found else None
 
 
+def normalised_to_reference(session, step):
+    """Return ``(ref, t_ref, y_ref, t, y, peak_Nm)`` for a recorded contraction that names a reference.
+
+    ``t``, ``y`` and ``t_ref``, ``y_ref``: times from the train's start (s) and torque above
+    baseline (N m) of the contraction and its reference; ``peak_Nm``: the reference's peak. None
+    without the reference, a positive peak or two samples of the contraction.
+    """
+    from ...analysis.metrics import peak_torque
+    ref = reference_contraction(session, step)
+    if ref is None:
+        return None
+    t_ref, y_ref = normalised_contraction(ref)
+    t, y = normalised_contraction(step)
+    peak = peak_torque(y_ref)
+    if not (peak > 0) or t.size < 2:
+        return None
+    return ref, t_ref, y_ref, t, y, peak
+
+
 def figure(fig, session, step) -> bool:
     """Fig. 4.5: (a) the reference contraction, (b) the regulation between, (c) this contraction.
 
@@ -75,16 +94,12 @@ def figure(fig, session, step) -> bool:
     torque-time integral (lower = more fatigue).
     """
     from ...analysis import plotting as P
-    from ...analysis.metrics import normalized_torque_time_integral, peak_torque
+    from ...analysis.metrics import normalized_torque_time_integral
     from .closed_loop import draw_angle, metrics_text
-    ref = reference_contraction(session, step)
-    if ref is None:
+    pair = normalised_to_reference(session, step)
+    if pair is None:
         return False
-    t_ref, y_ref = normalised_contraction(ref)
-    t_aft, y_aft = normalised_contraction(step)
-    peak = peak_torque(y_ref)
-    if not (peak > 0) or t_aft.size < 2:
-        return False
+    ref, t_ref, y_ref, t_aft, y_aft, peak = pair
     groups = list(session.steps)
     between = [session.steps[g] for g in groups[groups.index(ref.group) + 1:groups.index(step.group)]
                if "theta_deg" in session.steps[g].columns]

@@ -6,8 +6,9 @@ import math
 
 import numpy as np
 
+from ...identify.result import is_pass2
 from ...settings import Key
-from ..kinds import KNEE_RANGE, LEVELS, StepFigure, StepKind, duration_key, fail
+from ..kinds import KNEE_RANGE, LEVELS, StepFigure, StepKind, check_not_longer, duration_key
 from ..plans import resolve_level
 
 KEYS = (
@@ -24,9 +25,7 @@ KEYS = (
 
 
 def check(doc, where, p: dict) -> None:
-    if p["average_last_s"] > p["train_s"]:
-        fail(doc, where, "average_last_s", f"average_last_s = {p['average_last_s']:g} is longer than train_s = "
-                                           f"{p['train_s']:g}")
+    check_not_longer(doc, where, p, "average_last_s", "train_s")
 
 
 def compile_plan(p: dict, b, ctx, dry: bool) -> dict:
@@ -82,7 +81,7 @@ def torque_length_figure(fig, session, step) -> bool:
         ax.plot(angles, plateaus, "o", mfc="none", color=P.MEASURED, ms=7, label="measured plateau torque")
     if result is not None:
         phi = np.asarray(result["extra"]["knee_rad"], float)
-        pass2 = str(result.get("method", "")).startswith("pass 2")
+        pass2 = is_pass2(result.get("method", ""))
         ax.plot(np.degrees(phi), result["extra"]["torque_Nm"], "o", color=P.MODEL, ms=5,
                 label="full-activation torque fitted" + (" (fatigue removed)" if pass2 else ""))
         grid = np.linspace(max(phi.min() - 0.1, -0.09), phi.max() + 0.1, 300)

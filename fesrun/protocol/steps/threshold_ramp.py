@@ -6,8 +6,9 @@ import math
 
 import numpy as np
 
+from ...identify.result import is_pass2
 from ...settings import Key
-from ..kinds import KNEE_RANGE, StepFigure, StepKind, duration_key, fail
+from ..kinds import KNEE_RANGE, StepFigure, StepKind, check_not_longer, duration_key, fail
 
 KEYS = (
     Key("knee_deg", "number", default=60.0, help="locked knee angle, deg", **KNEE_RANGE),
@@ -25,9 +26,7 @@ KEYS = (
 def check(doc, where, p: dict) -> None:
     if p["last_mA"] <= p["first_mA"]:
         fail(doc, where, "last_mA", f"last_mA = {p['last_mA']:g} must be above first_mA = {p['first_mA']:g}")
-    if p["average_last_s"] > p["train_s"]:
-        fail(doc, where, "average_last_s", f"average_last_s = {p['average_last_s']:g} is longer than train_s = "
-                                           f"{p['train_s']:g}")
+    check_not_longer(doc, where, p, "average_last_s", "train_s")
 
 
 def compile_plan(p: dict, b, ctx, dry: bool) -> dict:
@@ -100,7 +99,7 @@ def figure(fig, session, step) -> bool:
         th, sat = result["params"]["threshold_mA"], result["params"]["saturation_mA"]
         peak = result["extra"].get("peak_torque_Nm", np.nan)
         grid = np.linspace(0.0, max(currents.max(), sat) * 1.03, 300)
-        pass2 = str(result.get("method", "")).startswith("pass 2")
+        pass2 = is_pass2(result.get("method", ""))
         ax.plot(grid, peak * normalized_stimulation(grid, th, sat), color=P.MODEL,
                 label=f"fitted F u(I), F = {peak:.1f} N m" + (" (unfatigued)" if pass2 else ""))
         model = P.activation_fitness(session) if pass2 else None
