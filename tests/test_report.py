@@ -142,10 +142,14 @@ def test_stats_over_results_files(trials):
     assert w["n"] == 4 and w["W"] == 0                 # the NMPC beats PD on every leg
     assert w["p"] == pytest.approx(0.125)              # exact two-sided, n = 4: 2/16
     # the top level is the test used, with its own statistic, recomputed here from the four pairs
-    diffs = [u["difference"] for u in d["units"]]
+    from scipy import stats as st
+    nmpc, pd_ = [u["nmpc"] for u in d["units"]], [u["pd"] for u in d["units"]]
+    both_normal = st.shapiro(nmpc).pvalue > 0.05 and st.shapiro(pd_).pvalue > 0.05   # section 3.5's rule
+    assert d["test"] == ("t" if both_normal else "wilcoxon")
+    diffs = [a - b for a, b in zip(nmpc, pd_)]
+    assert [u["difference"] for u in d["units"]] == pytest.approx(diffs)
     if d["test"] == "t":
-        from scipy import stats as st
-        ref = st.ttest_rel([u["nmpc"] for u in d["units"]], [u["pd"] for u in d["units"]])
+        ref = st.ttest_rel(nmpc, pd_)
         assert d["statistic"]["name"] == "t" and d["statistic"]["value"] == pytest.approx(ref.statistic)
         assert d["p"] == pytest.approx(ref.pvalue) and d["t_test"]["df"] == 3
     else:

@@ -119,7 +119,9 @@ def test_a_kind_defined_in_a_test_runs_through_check_run_store_refit_and_figures
 
     again = invoke("refit", path, "--subjects", tmp_path / "refit")
     assert again.exit_code == 0, again.output
-    assert "hold_torque_Nm" in again.output
+    # the refit fits the recorded samples again, to the same value (the table shows 4 significant digits)
+    row = next(line for line in again.output.splitlines() if "hold_torque_Nm" in line)
+    assert f"{fitted:.4g}" in row.split()
 
     figures = invoke("report", "figures", "H1", "--results", results)
     assert figures.exit_code == 0, figures.output

@@ -21,16 +21,9 @@ from fesrun.control.knee_ocp import KNEE3, KNEE4, MU_CONST, TAU_D, equilibrium, 
 from fesrun.control.observer import DisturbanceObserver
 from fesrun.models import LegParams, jacobians, rhs, simulate
 from fesrun.models import knee as K
-from fesrun.io.subjects import find_virtual_subject, load_subject
 from fesrun.rig.sim import SimPlant
 
-from test_leg import ref_rhs
-
-PARTICIPANTS = ["P1", "P2", "P3", "SCI1"]
-
-
-def subject(name):
-    return load_subject(find_virtual_subject(name))
+from test_leg import PARTICIPANTS, ref_rhs, subject
 
 
 def linear_branch_states(s, n, rng):
@@ -78,6 +71,7 @@ def test_prediction_model_equals_the_plant_model_and_the_reference(name):
 @pytest.mark.parametrize("name", PARTICIPANTS)
 def test_observer_predicts_with_the_same_model(name):
     s = subject(name)
+    leg = s.leg_params()
     obs = DisturbanceObserver(s.knee, 0.01)
     obs.disturbance_Nm = -1.7
     p = parameter_vector(s, tau_d_Nm=-1.7)
@@ -86,6 +80,10 @@ def test_observer_predicts_with_the_same_model(name):
         dx = np.zeros(4)
         KNEE4.f(np.array([theta, theta_dot, a, mu]), np.array([0.0]), p, dx)
         assert obs._accel(theta, theta_dot, a, mu) == pytest.approx(dx[1], rel=1e-14, abs=1e-12)
+        # and both are the independent reference's (on eq. 2.5's linear branch, eq. 4.3 is eq. 2.5)
+        x = np.array([theta, theta_dot, a, mu])
+        assert obs._accel(theta, theta_dot, a, mu) == pytest.approx(ref_rhs(x, 0.0, leg, -1.7)[1], rel=1e-12,
+                                                                    abs=1e-10)
 
 
 def test_equilibrium_is_the_static_balance_of_the_knee_model():
@@ -127,6 +125,7 @@ def test_simulator_inner_loop_equals_simulate_and_solve_ivp(name):
                         rtol=1e-11, atol=1e-12)
         ref[k + 1] = sol.y[:, -1]
     np.testing.assert_allclose(loop[:, 0], ref[:, 0], atol=1e-8)
+    np.testing.assert_allclose(loop[:, 1], ref[:, 1], atol=1e-7)
     np.testing.assert_allclose(loop[:, 2:], ref[:, 2:], atol=1e-9)
 
 
