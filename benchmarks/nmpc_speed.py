@@ -25,6 +25,7 @@ asserts on time: the machine's load moves them (the load average is printed).
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import math
 import os
@@ -64,7 +65,7 @@ class LoopFigures:
     build_s: float
 
     def stats(self) -> dict:
-        s, c = self.solve_ms[1:], self.control_ms
+        s, c = self.solve_ms, self.control_ms             # every sample, the first after reset too
         return {"solve": [float(np.median(s)), float(np.percentile(s, 99)), float(s.max())],
                 "control": [float(np.median(c)), float(np.percentile(c, 99)), float(c.max())],
                 "iterations": float(self.iterations.mean()), "ssrms_deg": self.ssrms_deg, "build_s": self.build_s}
@@ -109,12 +110,11 @@ def closed_loop(plant, model, nmpc_settings: dict, sinusoid: bool = False, solve
     """Run the NMPC (optionally with its solver replaced) on the simulated plant for 30 s."""
     ref = reference(sinusoid)
     t0 = time.perf_counter()
-    try:
-        controller = NMPCController(model, DT_S, nmpc_settings, ref)      # fesrun 0.2: tabulated over the reference
-        new_api = True
-    except TypeError:
-        controller = NMPCController(model, DT_S, nmpc_settings)           # fesrun 0.1
-        new_api = False
+    new_api = "reference_rad" in inspect.signature(NMPCController).parameters      # fesrun 0.2 (else 0.1)
+    if new_api:
+        controller = NMPCController(model, DT_S, nmpc_settings, ref)      # tabulated over the reference
+    else:
+        controller = NMPCController(model, DT_S, nmpc_settings)
     if solver_factory is not None:
         controller.solver = solver_factory(controller.solver)
     build_s = time.perf_counter() - t0
@@ -164,9 +164,13 @@ def against(checkout: Path, rounds: int = 4) -> None:
     best = {label: min(r, key=lambda s: s["solve"][0]) for label, r in runs.items()}
     for label, stats in best.items():
         print(row(label[-30:], stats))
-    ratio = best["this checkout"]["solve"][0] / best[str(checkout)]["solve"][0]
+    here_, there = best["this checkout"], best[str(checkout)]
+    ratio = here_["solve"][0] / there["solve"][0]
+    per_iteration = (here_["solve"][0] / here_["iterations"]) / (there["solve"][0] / there["iterations"])
     print(f"solve median, this checkout / {checkout}: {ratio:.2f}x (goal <= 0.65x); p99 / median here: "
-          f"{best['this checkout']['solve'][1] / best['this checkout']['solve'][0]:.1f} (goal <= 3)")
+          f"{here_['solve'][1] / here_['solve'][0]:.1f} (goal <= 3)")
+    print(f"(per iteration, median over mean iterations: {per_iteration:.2f}x; the two stop after different "
+          f"numbers of iterations: {here_['iterations']:.2f} vs {there['iterations']:.2f} per sample)")
 
 
 # -- CasADi + IPOPT on the same discretised problem ------------------------------------------------------
@@ -296,12 +300,14 @@ def main() -> None:
     print(f"\nchapter 4: KNEE3, exact model, 0.5 s horizon, 51 points, {1 / DT_S:.0f} Hz, {DURATION_S:.0f} s,"
           f" {SET_POINT_DEG:.0f} deg from {STEP_AT_S:.0f} s")
     print(HEADER)
+    builds = []
     for line_search in ("adaptive", "three_point", "explicit"):
         stats = chapter4_stats(line_search)
+        builds.append(stats["build_s"])
         print(row(f"line search {line_search}", stats))
     casadi_row(plant)
-    print(f"controller built in {stats['build_s']:.2f} s (numba start-up and its disk cache; after a change to the"
-          " solver or the model, the first process compiles for a few seconds)")
+    print(f"first controller of this process built in {builds[0]:.2f} s (numba start-up and its disk cache; after a "
+          "change to the solver or the model, the first process compiles for a few seconds)")
     print("\ndefault formulation (fatigue state + offset-free), mismatched model (c x0.85, Ta x1.2, saturation +4 mA)")
     print(HEADER)
     mismatched = model_of(plant, 0.85, 1.2, 4.0)
