@@ -2,19 +2,77 @@
 
 from __future__ import annotations
 
+import os
+import sys
 from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
 from rich.console import Console
 from rich.markup import escape
+from typer.core import TyperGroup
+from typer.exceptions import TyperException
 
 from . import __version__
 from .display import (comparison_table, fits_table, format_duration, protocol_progress, simulated_title,
                       summary_table)
 from .errors import FesrunError, InputError
 
+console = Console()
+err_console = Console(stderr=True)
+
+
+def _print_error(message: str) -> None:
+    err_console.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
+
+
+def _os_error_text(exc: OSError) -> str:
+    where = " -> ".join(str(f) for f in (exc.filename, exc.filename2) if f is not None)
+    what = exc.strerror or str(exc)
+    return f"{where}: {what}" if where else what
+
+
+class _Commands(TyperGroup):
+    """fesrun's command group, with the one handler that turns what goes wrong into a message and an exit code.
+
+    Exit codes: 0 done; 1 a run stopped (its data kept), was interrupted, or fesrun failed; 2 bad
+    input or an unusable file or folder (nothing stimulated). fesrun's own errors
+    (:class:`FesrunError`) and the file system's (:class:`OSError`) never show a traceback; any other
+    exception is a bug in fesrun and shows its traceback with a request to report it. SIGTERM is
+    Ctrl-C for the whole command, so it too ends through here (a run stops stimulation first).
+    """
+
+    def invoke(self, ctx: typer.Context):
+        from .engine.guard import sigterm_as_interrupt
+        try:
+            with sigterm_as_interrupt():
+                return super().invoke(ctx)
+        except (typer.Exit, typer.Abort, TyperException):        # typer's own: usage errors, --help, exits
+            raise
+        except FesrunError as exc:
+            _print_error(str(exc))
+            raise typer.Exit(exc.exit_code) from None
+        except KeyboardInterrupt as exc:
+            how = "SIGTERM" if exc.args == ("SIGTERM",) else "Ctrl-C"
+            _print_error(f"stopped by {how} (no stimulation was running)")
+            raise typer.Exit(1) from None
+        except BrokenPipeError:
+            # stdout went away (`fesrun ... | head`): say nothing more, as other command-line tools do
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            raise typer.Exit(1) from None
+        except OSError as exc:
+            _print_error(_os_error_text(exc))
+            raise typer.Exit(2) from None
+        except Exception:
+            import traceback
+            traceback.print_exc()
+            _print_error(f"this is a bug in fesrun {__version__}, not a problem with your input; please report it "
+                         f"with the command you ran and the lines above")
+            raise typer.Exit(1) from None
+
+
 app = typer.Typer(
+    cls=_Commands,
     help="Identify, run and compare FES knee-extension experiments -- on a rig or on the built-in simulator.\n\n"
          "Everything runs on a simulated rig (a virtual participant) unless told otherwise, so it works "
          "without hardware. Start with `fesrun demo`.",
@@ -24,9 +82,6 @@ app.add_typer(protocol_app, name="protocol")
 controller_app = typer.Typer(help="Show what a controller will use for a subject; list the controllers' settings.",
                              no_args_is_help=True)
 app.add_typer(controller_app, name="controller")
-
-console = Console()
-err_console = Console(stderr=True)
 
 SubjectsDir = Annotated[Path, typer.Option("--subjects", help="Folder of subject files (identified subjects are "
                                                               "written here).")]
@@ -39,11 +94,6 @@ RigFile = Annotated[Optional[Path], typer.Option("--rig", help="Rig description 
                                                                "simulator, so far) and that kind's settings (sensor "
                                                                "noise, current resolution, ceiling, slew limit...). "
                                                                "Default: the built-in simulated rig.")]
-
-
-def _fail(exc: FesrunError) -> None:
-    err_console.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False, soft_wrap=True)
-    raise typer.Exit(exc.exit_code) from None
 
 
 def _print_stale(paths: list) -> None:
@@ -60,8 +110,16 @@ def _print_clamp_counts(counts: dict) -> None:
                           + " -- see the 'clamp' column of the results file")
 
 
+def _print_subject_warnings(*subjects) -> None:
+    """Print each subject or plant file's plausibility warnings (a value outside its documented range)."""
+    for subject in subjects:
+        for warning in getattr(subject, "warnings", ()) if subject is not None else ():
+            console.print(f"[yellow]warning:[/] {escape(warning)}")
+
+
 def _report_identify(outcome, compare_with_plant: bool = False) -> None:
     from .analysis.plant_comparison import compare
+    from .display import changes_table
     _print_stale(outcome.stale_marked)
     title = simulated_title("Identified parameters", outcome.plant.id if outcome.plant is not None else None)
     console.print(fits_table(outcome.fits, outcome.alternatives, title))
@@ -71,6 +129,9 @@ def _report_identify(outcome, compare_with_plant: bool = False) -> None:
     _print_clamp_counts(outcome.clamp_counts)
     if compare_with_plant:
         console.print(comparison_table(compare(outcome.subject, outcome.plant)))
+    console.print(changes_table(outcome.changes, outcome.subject_path))
+    for warning in outcome.warnings:
+        console.print(f"[yellow]warning:[/] {escape(warning)}")
     console.print(f"subject file: [bold]{escape(str(outcome.subject_path))}[/]")
     console.print(f"session file: [bold]{escape(str(outcome.results_path))}[/]")
 
@@ -79,15 +140,13 @@ def _identify(subject: str, protocol: Path | None, plant: Path | None, seed, rea
               results: Path, rig: Path | None, compare_with_plant: bool = False) -> None:
     from .protocol.plans import summarize
     from .experiments.identify import prepare_identify, run_identify
-    try:
-        prepared = prepare_identify(subject, protocol, plant, seed, subjects, results, rig)
-        summary = summarize(prepared.protocol)
-        console.print(escape(f"identify {subject} with protocol {prepared.protocol.path} "
-                             f"({format_duration(summary.duration_s)}) on {prepared.rig.describe(prepared.seed)}"))
-        with protocol_progress(console, summary.duration_s) as progress:
-            outcome = run_identify(prepared, realtime=realtime, progress=progress)
-    except FesrunError as exc:
-        _fail(exc)
+    prepared = prepare_identify(subject, protocol, plant, seed, subjects, results, rig)
+    _print_subject_warnings(prepared.existing, prepared.plant)
+    summary = summarize(prepared.protocol)
+    console.print(escape(f"identify {subject} with protocol {prepared.protocol.path} "
+                         f"({format_duration(summary.duration_s)}) on {prepared.rig.describe(prepared.seed)}"))
+    with protocol_progress(console, summary.duration_s) as progress:
+        outcome = run_identify(prepared, realtime=realtime, progress=progress)
     _report_identify(outcome, compare_with_plant)
 
 
@@ -146,19 +205,23 @@ def demo(
 @app.command(help=(
     "Fit a recorded identification session again, without stimulating.\n\n"
     "Reads RESULTS_FILE (a results/<SUBJECT>/*_identify.h5), fits every completed step as `identify` does, "
-    "prints the table and writes SUBJECTS/<SUBJECT>.yaml (an earlier version is kept under SUBJECTS/history/). "
-    "Use it after a fit failed or a session was stopped (its completed steps count), or to fit old data with a "
-    "newer fesrun. The session file is only read."))
+    "prints the table and writes the fitted values into SUBJECTS/<SUBJECT>.yaml, which must exist: only the "
+    "physiology this session fits changes (the table of changes is printed); the person's current limit "
+    "(stimulation.max_mA) and tuned gains (control) stay as the file has them now, whatever the session recorded. "
+    "An earlier version is kept under SUBJECTS/history/. Use it after a fit failed or a session was stopped (its "
+    "completed steps count; with none, nothing is written), or to fit old data with a newer fesrun. The session "
+    "file is only read.\n\n"
+    "Exit codes: 0 done, 2 bad input (not an identification session, no complete step, no subject file...)."))
 def refit(
     results_file: Annotated[Path, typer.Argument(help="Session file of an identification.")],
     subjects: SubjectsDir = Path("subjects"),
+    subject: Annotated[Optional[str], typer.Option(help="Whose session it is, when the file is not in a folder "
+                                                        "named after its subject (RESULTS/<SUBJECT>/); it must "
+                                                        "match the subject the file records.")] = None,
 ) -> None:
     """Fit a recorded identification session again, without stimulating."""
     from .experiments.identify import refit_session
-    try:
-        outcome = refit_session(results_file, subjects)
-    except FesrunError as exc:
-        _fail(exc)
+    outcome = refit_session(results_file, subjects, subject)
     _report_identify(outcome)
 
 
@@ -173,10 +236,7 @@ def protocol_check(
 ) -> None:
     """Validate a protocol and print its dry run; nothing runs."""
     from .experiments.identify import check_protocol
-    try:
-        protocol, summary = check_protocol(file, subject)
-    except FesrunError as exc:
-        _fail(exc)
+    protocol, summary = check_protocol(file, subject)
     console.print("[green]ok[/]: " + escape(f"{file} -- protocol '{protocol.name}', {len(protocol.steps)} steps, "
                                             f"{protocol.sample_rate_Hz:g} Hz"))
     console.print(summary_table(summary))
@@ -194,7 +254,7 @@ def protocol_kinds(
     from .display import step_kinds_table
     from .protocol.registry import STEP_KINDS
     if kind is not None and kind not in STEP_KINDS:
-        _fail(InputError(f"unknown step kind {kind!r}; the kinds are: {', '.join(STEP_KINDS)}"))
+        raise InputError(f"unknown step kind {kind!r}; the kinds are: {', '.join(STEP_KINDS)}")
     console.print(step_kinds_table({k.name: (k.source, k.summary, k.keys) for k in STEP_KINDS.values()}, kind))
 
 
@@ -206,16 +266,14 @@ SetOption = Annotated[Optional[list[str]], typer.Option(
 
 
 def _parse_sets(items: list[str] | None) -> dict:
-    import yaml
+    """``--set KEY=VALUE`` pairs, each value read by the rules of a YAML file's values (1e300 is a number)."""
+    from .io.yamlio import parse_scalar
     out = {}
     for item in items or []:
         key, sep, text = item.partition("=")
         if not sep or not key.strip():
             raise InputError(f"--set {item!r}: expected KEY=VALUE, e.g. --set iterations=4")
-        try:
-            out[key.strip()] = yaml.safe_load(text) if text.strip() else ""
-        except yaml.YAMLError:
-            out[key.strip()] = text
+        out[key.strip()] = parse_scalar(text) if text.strip() else ""
     return out
 
 
@@ -265,17 +323,16 @@ def _trial(controller: str, subject: str, protocol: Path | None, plant: Path | N
     from .protocol.schema import builtin_protocol
     from .experiments.trial import DEFAULT_PROTOCOL, json_summary, prepare_trial, run_trial
     out = err_console if json_out else console
-    try:
-        prepared = prepare_trial(controller, subject, protocol or builtin_protocol(DEFAULT_PROTOCOL), plant, seed,
-                                 subjects, results, rig, _parse_sets(set_), leg)
-        summary = summarize(prepared.protocol)
-        out.print(escape(f"trial {controller} on {subject} ({prepared.subject_path}) with protocol "
-                         f"{prepared.protocol.path} ({format_duration(summary.duration_s)}) on "
-                         f"{prepared.rig.describe(prepared.seed)}"))
-        with protocol_progress(out, summary.duration_s) as progress:
-            outcome = run_trial(prepared, realtime=realtime, progress=progress)
-    except FesrunError as exc:
-        _fail(exc)
+    prepared = prepare_trial(controller, subject, protocol or builtin_protocol(DEFAULT_PROTOCOL), plant, seed,
+                             subjects, results, rig, _parse_sets(set_), leg)
+    if not json_out:
+        _print_subject_warnings(prepared.subject, prepared.plant)
+    summary = summarize(prepared.protocol)
+    out.print(escape(f"trial {controller} on {subject} ({prepared.subject_path}) with protocol "
+                     f"{prepared.protocol.path} ({format_duration(summary.duration_s)}) on "
+                     f"{prepared.rig.describe(prepared.seed)}"))
+    with protocol_progress(out, summary.duration_s) as progress:
+        outcome = run_trial(prepared, realtime=realtime, progress=progress)
     if json_out:
         typer.echo(json.dumps(json_summary(outcome), default=float))
         return
@@ -308,10 +365,7 @@ def controller_show(
     import json
     from .experiments.trial import describe_controller as describe
     from .display import matrix_text
-    try:
-        info = describe(controller, subject, at_deg, protocol, subjects, _parse_sets(set_))
-    except FesrunError as exc:
-        _fail(exc)
+    info = describe(controller, subject, at_deg, protocol, subjects, _parse_sets(set_))
     if json_out:
         typer.echo(json.dumps(info, default=float))
         return
@@ -346,10 +400,7 @@ def controller_settings_cmd(
     from .display import step_kinds_table
     from .experiments.trial import controller_spec
     if controller is not None:
-        try:
-            controller_spec(controller)
-        except InputError as exc:
-            _fail(exc)
+        controller_spec(controller)
     kinds = {name: (spec.source, spec.title, spec.keys) for name, spec in CONTROLLERS.items()}
     console.print(step_kinds_table(kinds, controller, title="Controllers and their settings", what="controller",
                                    caption="Set them in a trial protocol (controller: {nmpc: {...}}), in a subject "
@@ -393,21 +444,18 @@ def report_stats(
     import json
     from .analysis.report import as_json, collect_sessions, markdown, pair, read_table, write_csv
     from .analysis.report import compare as run_compare
-    try:
-        if test not in ("auto", "wilcoxon", "t"):
-            raise InputError(f"--test {test!r}: use auto, wilcoxon or t")
-        if table is not None:
-            rows, notes = read_table(table), []
-        else:
-            rows, notes = collect_sessions(results)
-        conditions = tuple(c.strip() for c in compare.split(","))
-        paired = pair(rows, conditions, metric, protocol)
-        paired.notes[:0] = notes
-        result = run_compare(paired, alpha, test)
-        if csv_out is not None:
-            write_csv(paired, csv_out)
-    except FesrunError as exc:
-        _fail(exc)
+    if test not in ("auto", "wilcoxon", "t"):
+        raise InputError(f"--test {test!r}: use auto, wilcoxon or t")
+    if table is not None:
+        rows, notes = read_table(table), []
+    else:
+        rows, notes = collect_sessions(results)
+    conditions = tuple(c.strip() for c in compare.split(","))
+    paired = pair(rows, conditions, metric, protocol)
+    paired.notes[:0] = notes
+    result = run_compare(paired, alpha, test)
+    if csv_out is not None:
+        write_csv(paired, csv_out)
     if json_out:
         typer.echo(json.dumps(as_json(paired, result), default=float))
         return
@@ -426,14 +474,11 @@ def report_figures(
 ) -> None:
     """Draw every fit and trial of a subject."""
     from .analysis.figures import subject_figures
-    from .experiments.identify import check_subject_id
-    try:
-        check_subject_id(subject)
-        if not (results / subject).is_dir():
-            raise InputError(f"no sessions of {subject!r} in {results / subject}")
-        paths = subject_figures(results, subject, out)
-    except FesrunError as exc:
-        _fail(exc)
+    from .io.names import check_id
+    check_id(subject)
+    if not (results / subject).is_dir():
+        raise InputError(f"no sessions of {subject!r} in {results / subject}")
+    paths = subject_figures(results, subject, out)
     console.print(f"{len(paths)} figure files written to {escape(str(paths[0].parent)) if paths else '-'}")
 
 
@@ -451,12 +496,9 @@ def report_export(
 ) -> None:
     """Export sessions to MATLAB or CSV."""
     from .analysis.report import export
-    from .experiments.identify import check_subject_id
-    try:
-        check_subject_id(subject)
-        paths = export(results, subject, fmt, session, out)
-    except FesrunError as exc:
-        _fail(exc)
+    from .io.names import check_id
+    check_id(subject)
+    paths = export(results, subject, fmt, session, out)
     for path in paths:
         console.print(escape(str(path)))
 

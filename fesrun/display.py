@@ -66,6 +66,21 @@ def comparison_table(c: Comparison) -> Table:
     return table
 
 
+def changes_table(changes: list, path) -> Table:
+    """Return what a write changed in a subject file (``Change(where, before, after)`` rows; fitted values only)."""
+    title = f"Changed in {path}" if changes else f"{path}: no value changed"
+    table = Table(title=title, title_justify="left")
+    for name, justify in (("value", "left"), ("before", "right"), ("after", "right")):
+        table.add_column(name, justify=justify)
+
+    def shown(v):
+        return "-" if v is None else (f"{v:.6g}" if isinstance(v, float) else str(v))
+
+    for change in changes:
+        table.add_row(change.where, shown(change.before), shown(change.after))
+    return table
+
+
 def step_kinds_table(kinds: dict, only: str | None = None, title: str = "Protocol step kinds and their settings",
                      caption: str = "Every step also takes `name` (its group in the results file; default: the kind).",
                      what: str = "kind") -> Table:

@@ -13,6 +13,8 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
+from fesrun.io.locks import LOCK_FOLDER
+
 from fesrun.cli import app
 from fesrun.protocol.schema import builtin_protocol
 from fesrun.io.subjects import find_virtual_subject, load_subject
@@ -66,12 +68,17 @@ steps:
 
 @pytest.fixture
 def dirs(tmp_path):
-    """``--results`` and ``--subjects`` folders (not created) and a check that nothing was written."""
+    """``--results`` and ``--subjects`` folders (not created) and a check that nothing was written.
+
+    The subject's lock file (``SUBJECTS/.locks/``) is not data: taking the lock comes before reading
+    the subject file, so it exists after a refusal too.
+    """
     results, subjects = tmp_path / "results", tmp_path / "subjects"
 
     def nothing_written(existing_subjects=()):
         assert not results.exists() or not any(results.rglob("*")), list(results.rglob("*"))
-        found = sorted(p.relative_to(subjects).as_posix() for p in subjects.rglob("*") if p.is_file()) \
+        found = sorted(p.relative_to(subjects).as_posix() for p in subjects.rglob("*")
+                       if p.is_file() and p.relative_to(subjects).parts[0] != LOCK_FOLDER) \
             if subjects.exists() else []
         assert found == sorted(existing_subjects)
 

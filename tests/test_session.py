@@ -88,10 +88,17 @@ def test_an_existing_subject_file_supplies_what_the_protocol_does_not_identify(t
     assert "fatigue" in session.fits
 
 
+def person_file(folder, subject_id: str = "P1", max_mA: float = 80.0):
+    """A new participant's subject file: only the id and the person's current limit (refit writes into it)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / f"{subject_id}.yaml").write_text(f"id: {subject_id}\nstimulation: {{max_mA: {max_mA}}}\n")
+    return folder
+
+
 def test_refit_of_a_recorded_session_gives_the_same_subject(tmp_path, tiny_protocol):
     from fesrun.experiments.identify import refit_session
     outcome = run(tmp_path, tiny_protocol, seed=9)
-    again = refit_session(outcome.results_path, tmp_path / "refit")
+    again = refit_session(outcome.results_path, person_file(tmp_path / "refit"))
     assert again.subject.stimulation == outcome.subject.stimulation
     assert again.fits["passive"].params == outcome.fits["passive"].params
     assert again.plant is not None and again.plant.id == "P1"
@@ -113,7 +120,7 @@ def test_refit_of_a_stopped_session_uses_its_completed_steps(tmp_path, tiny_prot
     with pytest.raises(RunAborted) as info:
         run(tmp_path, tiny_protocol, seed=9)
     monkeypatch.setattr(SimSensors, "read", read)
-    refitted = refit_session(info.value.results_path, tmp_path / "refit")
+    refitted = refit_session(info.value.results_path, person_file(tmp_path / "refit"))
     assert set(refitted.fits) == {"recruitment"}
     assert 20 < refitted.subject.stimulation.threshold_mA < refitted.subject.stimulation.saturation_mA < 80
 

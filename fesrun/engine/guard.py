@@ -46,8 +46,9 @@ def stop_reason(exc: BaseException) -> str:
 def guarded_run(rig: Rig, store: SessionStore) -> Iterator[None]:
     """Run a session's block with SIGTERM as Ctrl-C; on any error stop every actuator *first*, then close the file.
 
-    The session file is then marked ``aborted`` with the reason and keeps its samples; Ctrl-C, SIGTERM
-    and fesrun's own errors leave as :class:`RunAborted`. The rig is closed in every case.
+    The session file is then marked ``aborted`` with the reason and keeps its samples; Ctrl-C, SIGTERM,
+    fesrun's own errors and the file system's (a full disk, a folder that went away) leave as
+    :class:`RunAborted` (exit code 1: something may have been stimulated). The rig is closed in every case.
     """
     try:
         with sigterm_as_interrupt():
@@ -57,9 +58,11 @@ def guarded_run(rig: Rig, store: SessionStore) -> Iterator[None]:
         reason = stop_reason(exc)
         try:
             store.set_attrs(clamp_counts=rig.clamp_counts())
+        except Exception:
+            pass                                        # (a full disk: the reason below matters more)
         finally:
             store.finish("aborted", reason)             # even if the file can't take more attributes
-        if isinstance(exc, (KeyboardInterrupt, FesrunError)):
+        if isinstance(exc, (KeyboardInterrupt, FesrunError, OSError)):
             raise RunAborted(f"{reason}; stimulation is off and the samples are kept in {store.path}",
                              str(store.path)) from exc
         raise

@@ -23,7 +23,7 @@ from typing import Callable
 
 from ..actuators import QUADRICEPS
 from ..control.base import Reference
-from ..errors import DeadlineError, DeviceError
+from ..errors import DeadlineError, DeviceError, FesrunError
 from ..io.records import CLAMP_CODES, StepRecord
 from ..io.store import SessionStore
 from ..protocol.plans import StepPlan
@@ -227,6 +227,8 @@ class _SampleEnd:
         r = self.runner
         dt = r.dt_s
         if r.store.error is not None:
+            if isinstance(r.store.error, FesrunError):
+                raise r.store.error             # (StorageFull says what happened itself)
             raise DeviceError(f"writing the results file failed: {r.store.error}")
         lateness = r.rig.clock.wait_until(t + dt)
         r.late_s = lateness

@@ -6,14 +6,16 @@ anything a user can get wrong, with a message that says what to do.
 
 from __future__ import annotations
 
-import re
+import os
 import secrets
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 from ..engine.link import missing_actuators
 from ..errors import InputError
 from ..io.rigs import load_rig_description
+from ..io.store import expected_bytes, room_bytes
 from ..io.subjects import find_virtual_subject, load_subject
 from ..models.subject import Subject
 from ..protocol.plans import summarize
@@ -22,22 +24,41 @@ from ..rig.factory import RIG_KINDS
 from ..rig.kinds import RigDescription
 from ..rig.safety import StimulationLimits
 
-_SUBJECT_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
-
-
-def check_subject_id(subject_id: str) -> str:
-    """Return ``subject_id`` if it is usable as a file name, else raise :class:`InputError`."""
-    if not _SUBJECT_ID.match(subject_id):
-        raise InputError(f"subject id {subject_id!r} must start with a letter or digit and hold only letters, "
-                         f"digits, '.', '_' and '-' (at most 64 characters)")
-    return subject_id
-
-
 def check_folders(folders: dict) -> None:
-    """Raise :class:`InputError` if an option's folder (``{"--results": path}``) exists as a file."""
+    """Refuse (:class:`InputError`) an option's folder (``{"--results": path}``) that can't take files.
+
+    The folder, or the nearest existing folder above it (it is created only when the run starts),
+    must be writable: a file is created and removed there to prove it (permission bits alone don't
+    say, e.g. for root or on a read-only mount), so that nothing is stimulated for data that could
+    not be kept.
+    """
     for option, folder in folders.items():
+        folder = Path(folder)
         if folder.exists() and not folder.is_dir():
             raise InputError(f"{option} {folder} is a file, not a folder")
+        existing = next(p for p in (folder, *folder.absolute().parents) if p.exists())
+        if not existing.is_dir():
+            raise InputError(f"{option} {folder}: {existing} is a file, not a folder")
+        try:
+            fd, probe = tempfile.mkstemp(dir=existing, prefix=".fesrun-write-check.")
+            os.close(fd)
+            os.unlink(probe)
+        except OSError as exc:
+            raise InputError(f"{option} {folder} is not writable ({existing}: {exc.strerror or exc}); give a "
+                             f"folder this user can write") from None
+
+
+def check_room(option: str, folder: Path, protocol: Protocol) -> None:
+    """Refuse (:class:`InputError`) a run whose expected data won't fit in ``folder``.
+
+    The need is :func:`fesrun.io.store.expected_bytes` of the protocol's samples; the room is the
+    file system's free space and this process's file-size limit (``ulimit -f``).
+    """
+    need = expected_bytes(round(summarize(protocol).duration_s * protocol.sample_rate_Hz))
+    room = room_bytes(next(p for p in (folder, *folder.absolute().parents) if p.exists()))
+    if need > room:
+        raise InputError(f"{option} {folder}: not enough room for this run's data ({need / 1e6:.1f} MB needed, "
+                         f"{room / 1e6:.1f} MB free or allowed by the file-size limit); free some space first")
 
 
 def check_seed(seed: int | None) -> int:

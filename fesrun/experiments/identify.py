@@ -20,7 +20,10 @@ from ..errors import InputError, RunAborted
 from ..identify.procedure import Identification, StepSamples
 from ..io.records import StepRecord
 from ..io.store import SessionStore, open_session
-from ..io.subjects import load_subject, save_subject, subject_text
+from ..io.locks import SubjectLock, lock_subject
+from ..io.names import check_id, inside
+from ..io.subject_updates import Change, SubjectUpdate, update_subject_file
+from ..io.subjects import load_subject, subject_text
 from ..models.subject import Stimulation, Subject
 from ..protocol.plans import ProtocolSummary, StepPlan, compile_step, summarize
 from ..protocol.registry import STEP_KINDS
@@ -28,7 +31,7 @@ from ..protocol.schema import Protocol, Step, builtin_protocol, load_protocol
 from ..rig.interfaces import Calibration, Rig
 from ..rig.kinds import RigInputs
 from ..rig.safety import StimulationLimits
-from .common import PreparedRig, check_folders, check_seed, check_subject_id, prepare_rig, run_limits
+from .common import PreparedRig, check_folders, check_room, check_seed, prepare_rig, run_limits
 
 
 @dataclass
@@ -46,6 +49,8 @@ class IdentifyOutcome:
     clamp_counts: dict = field(default_factory=dict)
     protocol_time_s: float = 0.0
     deadlines: dict = field(default_factory=dict)
+    changes: list[Change] = field(default_factory=list)   # what the subject file's write changed
+    warnings: list[str] = field(default_factory=list)
 
 
 @dataclass
@@ -61,6 +66,7 @@ class PreparedIdentify:
     subjects_dir: Path
     results_dir: Path
     person_max_mA: float           # the participant's own current limit, mA
+    lock: SubjectLock | None = None   # the subject's lock, held from prepare until the subject file is written
 
     @property
     def plant(self) -> Subject | None:
@@ -106,11 +112,21 @@ def prepare_identify(subject_id: str, protocol_path: str | Path | None = None, p
                      seed: int | None = None, subjects_dir: str | Path = "subjects",
                      results_dir: str | Path = "results", rig_path: str | Path | None = None) -> PreparedIdentify:
     """Validate everything an identification needs; raise :class:`InputError` (exit 2) on any problem."""
-    check_subject_id(subject_id)
+    check_id(subject_id)
     subjects_dir, results_dir = Path(subjects_dir), Path(results_dir)
     check_folders({"--subjects": subjects_dir, "--results": results_dir})
     seed = check_seed(seed)
-    subject_file = subjects_dir / f"{subject_id}.yaml"
+    lock = lock_subject(subjects_dir, subject_id)
+    try:
+        return _prepare_locked(subject_id, protocol_path, plant_path, seed, subjects_dir, results_dir, rig_path, lock)
+    except BaseException:
+        lock.release()
+        raise
+
+
+def _prepare_locked(subject_id: str, protocol_path, plant_path, seed: int, subjects_dir: Path, results_dir: Path,
+                    rig_path, lock: SubjectLock) -> PreparedIdentify:
+    subject_file = inside(subjects_dir, f"{subject_id}.yaml")
     existing = load_subject(subject_file, require_model=False) if subject_file.is_file() else None
     if existing is not None and existing.id != subject_id:
         raise InputError(f"{subject_file}: its id is {existing.id!r}, not {subject_id!r}")
@@ -129,7 +145,9 @@ def prepare_identify(subject_id: str, protocol_path: str | Path | None = None, p
         raise InputError(f"{subject_file}: no subject file; a session on a person needs one with the person's "
                          f"stimulation.max_mA (their highest tolerated current)")
     limits = run_limits(protocol, person_max, rig.description)
-    return PreparedIdentify(subject_id, protocol, rig, existing, limits, seed, subjects_dir, results_dir, person_max)
+    check_room("--results", results_dir, protocol)
+    return PreparedIdentify(subject_id, protocol, rig, existing, limits, seed, subjects_dir, results_dir, person_max,
+                            lock)
 
 
 def _provenance(results_path: Path, protocol: Protocol, fits: dict) -> dict:
@@ -143,66 +161,109 @@ def _provenance(results_path: Path, protocol: Protocol, fits: dict) -> dict:
     }
 
 
-def _identified_subject(ident: Identification, subject_id: str, existing: Subject | None, person_max_mA: float,
-                        protocol: Protocol, results_path: Path, plant_control: dict | None = None) -> Subject:
-    """Return the identified subject, with the pulse train its parameters belong to.
+def _identified_subject(ident: Identification, subject_id: str, base: Subject | None, protocol: Protocol,
+                        results_path: Path) -> Subject:
+    """Return the session's fitted subject, with the pulse train its parameters belong to (section 2.2.1).
 
-    The parameters hold only for the frequency and pulse width they were measured with (section
-    2.2.1); the participant's own current limit carries over from their file.
+    Only its physiology is written into the subject file (:mod:`fesrun.io.subject_updates`): the
+    person's current limit and gains always come from the file as it is at the time of writing.
     """
-    previous = existing.stimulation if existing is not None else Stimulation(max_mA=person_max_mA)
+    previous = base.stimulation if base is not None else Stimulation()
     stimulation = replace(previous, frequency_Hz=protocol.stimulation["frequency_Hz"],
                           pulse_width_us=protocol.stimulation["pulse_width_us"])
     subject = ident.subject(subject_id, stimulation, _provenance(results_path, protocol, ident.fits))
-    # Controller gains tuned for this participant stay theirs when the model is identified again; a
-    # virtual participant's plant file stands for the person (its gains, like its max_mA).
-    control = existing.control if existing is not None else (plant_control or {})
-    return replace(subject, control=control)
+    return replace(subject, control=base.control if base is not None else {})
 
 
-def refit_session(results_path: str | Path, subjects_dir: str | Path = "subjects") -> IdentifyOutcome:
-    """Fit a recorded identification session again, without stimulating; write the subject file.
+def _session_subject(path: Path, attrs: dict, subject_id: str | None) -> str:
+    """Return whose session ``path`` is: its recorded id, checked, and agreeing with its folder or ``subject_id``."""
+    recorded = attrs.get("subject_id")
+    try:
+        check_id(recorded, "the session's subject id")
+    except InputError as exc:
+        raise InputError(f"{path}: {exc}") from None
+    if subject_id is not None:
+        check_id(subject_id)
+        if subject_id != recorded:
+            raise InputError(f"{path} is a session of subject {recorded!r}, not {subject_id!r}")
+    elif path.resolve().parent.name != recorded:
+        raise InputError(f"{path} is a session of subject {recorded!r} but lies in a folder named "
+                         f"{path.resolve().parent.name!r}; say whose it is with --subject {recorded}")
+    return recorded
 
-    For a session whose fit failed, that was stopped (its completed steps are used), or that an
-    improved fesrun should fit anew. The session file is only read.
 
-    Raises
-    ------
-    InputError
-        The file is not an identification session of fesrun.
-    """
-    path = Path(results_path)
-    if not path.is_file():
-        raise InputError(f"{path}: no such session file")
+def _read_identify_session(path: Path):
+    """Return (session, protocol, base subject, calibration) of a recorded identification, or raise InputError."""
     try:
         session = open_session(path)
-    except (OSError, KeyError, ValueError) as exc:
+    except (OSError, KeyError, ValueError, TypeError) as exc:
         raise InputError(f"{path}: not a readable fesrun session file ({exc})") from None
     attrs = session.attrs
     if attrs.get("kind") != "identify" or "protocol_text" not in attrs:
         raise InputError(f"{path}: not an identification session (kind = {attrs.get('kind')!r})")
-    subject_id = attrs["subject_id"]
-    protocol = load_protocol(attrs.get("protocol_path", "protocol"), known={"recruitment", "model"},
-                             text=attrs["protocol_text"])
-    snapshot = attrs.get("subject_snapshot") or ""
-    existing = load_subject(f"{path}:subject_snapshot", require_model=False, text=snapshot) if snapshot else None
-    missing = [k for k in ("calibration", "person_max_mA") if k not in attrs]
-    if missing:
-        raise InputError(f"{path}: the session file does not record {', '.join(missing)} (an older fesrun wrote it)")
-    calibration = Calibration(**attrs["calibration"])
-    ident = Identification(base=existing)
-    for group, step in session.steps.items():
-        if step.attrs.get("status") != "complete":
-            continue                        # a step cut short by the stop: its fit would mislead
-        kind = STEP_KINDS.get(step.attrs.get("kind"))
-        ident.add_step(StepSamples.from_columns(group, step.attrs, step.columns, calibration),
-                       kind.fit if kind is not None else None)
-    ident.refine()
-    subject = _identified_subject(ident, subject_id, existing, float(attrs["person_max_mA"]), protocol, path)
-    subject_path = save_subject(subject, Path(subjects_dir) / f"{subject_id}.yaml")
-    plant = load_subject(f"{path}:plant", text=attrs["plant"]) if attrs.get("plant") else None
-    return IdentifyOutcome(subject=subject, subject_path=subject_path, results_path=path, fits=ident.fits,
-                           alternatives=ident.alternatives, plant=plant, protocol=protocol)
+    if "calibration" not in attrs:
+        raise InputError(f"{path}: the session file does not record its calibration (an older fesrun wrote it)")
+    try:
+        protocol = load_protocol(str(attrs.get("protocol_path", "protocol")), known={"recruitment", "model"},
+                                 text=str(attrs["protocol_text"]))
+        snapshot = attrs.get("subject_snapshot") or ""
+        base = load_subject(f"{path}:subject_snapshot", require_model=False, text=str(snapshot)) if snapshot else None
+        calibration = Calibration(**attrs["calibration"])
+    except (TypeError, ValueError) as exc:
+        if isinstance(exc, InputError):
+            raise
+        raise InputError(f"{path}: the session's recorded settings are damaged ({exc})") from None
+    return session, protocol, base, calibration
+
+
+def refit_session(results_path: str | Path, subjects_dir: str | Path = "subjects",
+                  subject_id: str | None = None) -> IdentifyOutcome:
+    """Fit a recorded identification session again, without stimulating; write its physiology into the subject file.
+
+    For a session whose fit failed, that was stopped (its completed steps are used), or that an
+    improved fesrun should fit anew. The session file is only read. The subject file must exist:
+    its current limit and gains stay as they are now (nothing recorded in the session comes
+    back); only the values this session fits change, and the outcome lists them.
+
+    Parameters
+    ----------
+    subject_id : str, optional
+        Whose session it is; needed when the file isn't in a folder named after its subject.
+
+    Raises
+    ------
+    InputError
+        The file is not an identification session of fesrun, names an unusable or another
+        subject, has no complete step, or the subject file can't take its values.
+    """
+    path = Path(results_path)
+    if not path.is_file():
+        raise InputError(f"{path}: no such session file")
+    session, protocol, base, calibration = _read_identify_session(path)
+    subject_id = _session_subject(path, session.attrs, subject_id)
+    subjects_dir = Path(subjects_dir)
+    check_folders({"--subjects": subjects_dir})
+    with lock_subject(subjects_dir, subject_id):
+        ident = Identification(base=base)
+        complete = [step for step in session.steps.values() if step.attrs.get("status") == "complete"]
+        if not complete:
+            raise InputError(f"{path}: no complete step to fit (the session stopped in its first step); nothing "
+                             f"was written")
+        for step in complete:                   # a step cut short by the stop: its fit would mislead
+            kind = STEP_KINDS.get(step.attrs.get("kind"))
+            ident.add_step(StepSamples.from_columns(step.group, step.attrs, step.columns, calibration),
+                           kind.fit if kind is not None else None)
+        ident.refine()
+        if not ident.fits:
+            raise InputError(f"{path}: its complete steps ({', '.join(s.group for s in complete)}) fit no parameter; "
+                             f"nothing was written")
+        fitted = _identified_subject(ident, subject_id, base, protocol, path)
+        update = update_subject_file(inside(subjects_dir, f"{subject_id}.yaml"), fitted, base, path,
+                                     refuse_conflicts=False)
+    plant = load_subject(f"{path}:plant", text=str(session.attrs["plant"])) if session.attrs.get("plant") else None
+    return IdentifyOutcome(subject=update.subject, subject_path=update.path, results_path=path, fits=ident.fits,
+                           alternatives=ident.alternatives, plant=plant, protocol=protocol, changes=update.changes,
+                           warnings=list(getattr(update.subject, "warnings", ())))
 
 
 class IdentifyExperiment:
@@ -234,8 +295,7 @@ class IdentifyExperiment:
             store.write_fit(group, fit.as_record())
         for group, fit in ident.alternatives.items():
             store.write_fit(f"alternative_{group}", fit.as_record())
-        self.subject = _identified_subject(ident, p.subject_id, p.existing, p.person_max_mA, p.protocol, store.path,
-                                           p.plant.control if p.plant is not None else None)
+        self.subject = _identified_subject(ident, p.subject_id, p.existing, p.protocol, store.path)
         store.set_attrs(identified_subject=subject_text(self.subject))
 
 
@@ -259,17 +319,35 @@ def run_identify(prepared: PreparedIdentify, realtime: bool = False, progress: P
         The run stopped (Ctrl-C, a device fault, a failed fit); stimulation is off and the
         session file, marked ``aborted``, keeps its samples.
     """
-    experiment = IdentifyExperiment(prepared, on_fit)
-    result: SessionResult = run_session(prepared.setup(realtime), experiment, progress)
     try:
-        subject_path = save_subject(experiment.subject, prepared.subjects_dir / f"{prepared.subject_id}.yaml")
-    except OSError as exc:
-        raise RunAborted(f"the session is complete but the subject file could not be written ({exc}); the "
-                         f"identified values are in {result.results_path} (attribute identified_subject)",
-                         str(result.results_path)) from exc
+        experiment = IdentifyExperiment(prepared, on_fit)
+        result: SessionResult = run_session(prepared.setup(realtime), experiment, progress)
+        update = _write_subject(prepared, experiment.subject, result.results_path)
+    finally:
+        if prepared.lock is not None:
+            prepared.lock.release()
     ident = experiment.ident
-    return IdentifyOutcome(subject=experiment.subject, subject_path=subject_path, results_path=result.results_path,
+    return IdentifyOutcome(subject=update.subject, subject_path=update.path, results_path=result.results_path,
                            fits=ident.fits, alternatives=ident.alternatives, plant=prepared.plant,
                            protocol=prepared.protocol, stale_marked=result.stale_marked,
                            clamp_counts=result.clamp_counts, protocol_time_s=result.protocol_time_s,
-                           deadlines=result.deadlines)
+                           deadlines=result.deadlines, changes=update.changes,
+                           warnings=list(getattr(update.subject, "warnings", ())))
+
+
+def _write_subject(prepared: PreparedIdentify, fitted: Subject, results_path: Path) -> SubjectUpdate:
+    """Merge the session's fit into the subject file (stimulation is off; the session file is closed)."""
+    refit = f"`fesrun refit {results_path}` writes them once the cause is fixed"
+    try:
+        return update_subject_file(inside(prepared.subjects_dir, f"{prepared.subject_id}.yaml"), fitted,
+                                   prepared.existing, results_path, refuse_conflicts=True,
+                                   new_file_max_mA=prepared.person_max_mA,
+                                   new_file_control=prepared.plant.control if prepared.plant is not None else {})
+    except KeyboardInterrupt:
+        raise RunAborted(f"stopped while writing the subject file, which is as it was; the session is complete and "
+                         f"the identified values are in {results_path} (attribute identified_subject); {refit}",
+                         str(results_path)) from None
+    except OSError as exc:
+        raise RunAborted(f"the session is complete but the subject file could not be written ({exc}); the "
+                         f"identified values are in {results_path} (attribute identified_subject); {refit}",
+                         str(results_path)) from exc

@@ -22,6 +22,8 @@ from ..engine.link import control_link
 from ..engine.runner import ProgressFn
 from ..engine.session import SessionSetup, run_session
 from ..errors import InputError, ProtocolFileError, SubjectFileError
+from ..io.locks import SubjectLock, lock_subject
+from ..io.names import check_id, inside
 from ..io.records import StepRecord
 from ..io.store import SessionStore
 from ..io.subjects import load_subject, subject_text
@@ -33,7 +35,7 @@ from ..protocol.schema import Protocol, Step, builtin_protocol, load_protocol
 from ..rig.interfaces import Rig
 from ..rig.kinds import RigInputs
 from ..rig.safety import StimulationLimits
-from .common import (PreparedRig, check_actuators, check_folders, check_seed, check_subject_id, prepare_rig,
+from .common import (PreparedRig, check_actuators, check_folders, check_room, check_seed, prepare_rig,
                      run_limits)
 
 DEFAULT_PROTOCOL = "regulation-40"
@@ -54,6 +56,7 @@ class PreparedTrial:
     seed: int
     results_dir: Path
     leg: str = ""                  # which leg (RL, LL...), for reports that pair by subject and leg
+    lock: SubjectLock | None = None  # the subject's lock, held from prepare to the end of the run
     plans: dict = field(default_factory=dict)          # step index -> StepPlan
     controllers: dict = field(default_factory=dict)    # closed-loop step index -> (Controller, its model Subject)
 
@@ -140,7 +143,7 @@ def controller_settings(name: str, subject: Subject, subject_path: Path, protoco
 
 def _subject_file(subject_id: str, subjects_dir: Path) -> tuple[Subject, Path]:
     """Return the identified subject file of ``subject_id`` (the controller's model)."""
-    subject_path = subjects_dir / f"{subject_id}.yaml"
+    subject_path = inside(subjects_dir, f"{subject_id}.yaml")
     if not subject_path.is_file():
         raise InputError(f"{subject_path}: no subject file; identify the participant first "
                          f"(`fesrun identify {subject_id}`)")
@@ -159,10 +162,23 @@ def prepare_trial(controller: str, subject_id: str, protocol_path: str | Path | 
     Raises :class:`InputError` (exit 2) on any problem: nothing has been opened or stimulated.
     """
     spec = controller_spec(controller)
-    check_subject_id(subject_id)
+    check_id(subject_id)
     subjects_dir, results_dir = Path(subjects_dir), Path(results_dir)
-    check_folders({"--results": results_dir})
+    check_folders({"--subjects": subjects_dir, "--results": results_dir})
     seed = check_seed(seed)
+    lock = lock_subject(subjects_dir, subject_id)
+    try:
+        prepared = _prepare_locked(spec, controller, subject_id, protocol_path, plant_path, seed, subjects_dir,
+                                   results_dir, rig_path, overrides, leg)
+    except BaseException:
+        lock.release()
+        raise
+    prepared.lock = lock
+    return prepared
+
+
+def _prepare_locked(spec, controller: str, subject_id: str, protocol_path, plant_path, seed: int, subjects_dir: Path,
+                    results_dir: Path, rig_path, overrides: dict | None, leg: str) -> PreparedTrial:
     subject, subject_path = _subject_file(subject_id, subjects_dir)
     rig = prepare_rig(rig_path, subject_id, plant_path, subjects_dir)
     check_actuators(controller, spec.actuators, rig.description, rig_path)
@@ -183,6 +199,7 @@ def prepare_trial(controller: str, subject_id: str, protocol_path: str | Path | 
                          f"{rig.description.ceiling_mA:g}); a controller at full stimulation would be clamped")
     if leg and not leg.replace("_", "").replace("-", "").isalnum():
         raise InputError(f"--leg {leg!r} may hold only letters, digits, '_' and '-' (e.g. RL, LL)")
+    check_room("--results", results_dir, protocol)
     prepared = PreparedTrial(controller, settings, source, subject, subject_path, protocol, rig, limits, seed,
                              results_dir, leg)
     ctx = PlanContext(protocol.sample_rate_Hz, threshold_mA=have.threshold_mA, saturation_mA=have.saturation_mA)
@@ -267,8 +284,12 @@ def run_trial(prepared: PreparedTrial, realtime: bool = False, progress: Progres
         The run stopped (Ctrl-C, a device fault, a controller error); stimulation is off and the
         session file, marked ``aborted``, keeps its samples.
     """
-    experiment = TrialExperiment(prepared)
-    result = run_session(prepared.setup(realtime), experiment, progress)
+    try:
+        experiment = TrialExperiment(prepared)
+        result = run_session(prepared.setup(realtime), experiment, progress)
+    finally:
+        if prepared.lock is not None:
+            prepared.lock.release()
     return TrialOutcome(prepared, result.results_path, experiment.summary, experiment.step_metrics,
                         result.clamp_counts, result.stale_marked, experiment.warnings, result.deadlines)
 
@@ -290,7 +311,7 @@ def describe_controller(controller: str, subject_id: str, at_deg: float = 40.0, 
     Always the settings and their sources; and what the controller itself tells of its model at
     the set point ``at_deg`` (the NMPC: the equilibrium, A, B, Q, R, P and the poles).
     """
-    check_subject_id(subject_id)
+    check_id(subject_id)
     subject, subject_path = _subject_file(subject_id, Path(subjects_dir))
     protocol = load_protocol(protocol_path or builtin_protocol(DEFAULT_PROTOCOL), known={"recruitment", "model"},
                              purpose="trial")

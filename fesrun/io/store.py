@@ -31,6 +31,7 @@ import json
 import os
 import re
 import socket
+import resource
 import threading
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
@@ -40,6 +41,8 @@ import h5py
 import numpy as np
 
 from .. import __version__
+from ..errors import FesrunError
+from .names import check_id
 from .records import COLUMNS, DERIVED, StepRecord
 from ..rig.interfaces import Calibration
 
@@ -51,7 +54,38 @@ STALE_REASON = ("the process writing it ended without closing it (killed or cras
 RESERVED_ATTRS = frozenset({"format", "fesrun_version", "subject_id", "kind", "status", "start_time",
                             "end_time", "pid", "hostname", "abort_reason"})
 _JSON_PREFIX = "json:"
-_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
+# Room a file keeps for closing it (the last attributes, status and abort reason): the writer stops
+# appending rows when less than this would be left, so that HDF5 never meets a failed write.
+RESERVE_BYTES = 1 << 20
+# A session's expected size per sample for the check before a run: every column of records.COLUMNS
+# and DERIVED, up to 16 float64 columns of a controller's estimates, and HDF5's chunk overhead.
+BYTES_PER_SAMPLE = 2 * (sum(np.dtype(spec[0]).itemsize for spec in {**COLUMNS, **DERIVED}.values()) + 16 * 8)
+
+
+class StorageFull(FesrunError):
+    """The session file's disk (or the file-size limit) has no more room: the run stops, the file is kept."""
+
+
+def room_bytes(path: str | Path) -> int:
+    """Return how many bytes may still be written at ``path`` (a folder, or a file that grows).
+
+    The lower of the file system's free space for this user and, for a file, this process's
+    file-size limit (``RLIMIT_FSIZE``, ``ulimit -f``) minus its size.
+    """
+    path = Path(path)
+    folder = path if path.is_dir() else path.parent
+    stat = os.statvfs(folder)
+    room = stat.f_bavail * stat.f_frsize
+    soft = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
+    if soft != resource.RLIM_INFINITY:
+        size = path.stat().st_size if path.is_file() else 0
+        room = min(room, soft - size)
+    return max(int(room), 0)
+
+
+def expected_bytes(n_samples: int) -> int:
+    """Return the room a session of ``n_samples`` samples needs (its rows and the closing reserve)."""
+    return int(n_samples) * BYTES_PER_SAMPLE + 2 * RESERVE_BYTES
 
 
 # --- attributes ---------------------------------------------------------------------------------
@@ -202,6 +236,7 @@ class SessionStore:
         self.path = path
         self.stale_marked = stale_marked
         self.error: BaseException | None = None
+        self.out_of_room = False            # set when the writer stopped for want of room: no more rows
         self._file = file
         self._flush_interval_s = flush_interval_s
         self._lock = threading.Lock()       # every h5py call on this file is made under it
@@ -233,9 +268,8 @@ class SessionStore:
         -------
         SessionStore
         """
-        for label, name in (("subject_id", subject_id), ("kind", kind)):
-            if not _NAME.match(name):
-                raise ValueError(f"{label} {name!r} can't be used in a file name")
+        check_id(subject_id)
+        check_id(kind, "session kind")
         if not flush_interval_s > 0:
             raise ValueError(f"flush_interval_s = {flush_interval_s} must be positive")
         clash = RESERVED_ATTRS & set(attrs)
@@ -282,6 +316,11 @@ class SessionStore:
             self.finish("aborted", repr(exc))
         return False
 
+    def _can_append(self) -> bool:
+        """False once the writer ran out of room or the file system refused a write: then only
+        the closing attributes are written (into the reserve), so what was flushed stays readable."""
+        return not self.out_of_room and not isinstance(self.error, OSError)
+
     def _check_open(self):
         if self._closed:
             raise RuntimeError(f"the session store {self.path} is finished")
@@ -320,6 +359,7 @@ class SessionStore:
     def _append(self, stream: _Stream, n: int) -> None:
         """Write rows ``[stream.written, n)`` of every column: one append per dataset."""
         lo, cal = stream.written, stream.calibration
+        self._check_room(stream, lo, n)
         cols = stream.record.columns   # read after ``filled``: rows below it are final in either copy
         rows = {name: cols[name][lo:n] for name in stream.record.specs}
         rows["knee_deg"] = np.degrees(cal.knee_rad(rows["encoder_counts"].astype(np.float64)))
@@ -327,6 +367,19 @@ class SessionStore:
         for name, ds in stream.datasets.items():
             ds.resize((n,))
             ds[lo:n] = rows[name]
+
+    def _check_room(self, stream: _Stream, lo: int, n: int) -> None:
+        """Raise :class:`StorageFull` if appending rows ``[lo, n)`` would leave less than the reserve.
+
+        Rows go into chunks of ``CHUNK_ROWS`` allocated whole, so the bytes counted are the new chunks'.
+        """
+        chunks = -(-n // CHUNK_ROWS) - -(-lo // CHUNK_ROWS)
+        pending = chunks * CHUNK_ROWS * sum(ds.dtype.itemsize for ds in stream.datasets.values())
+        room = room_bytes(self.path)
+        if room - pending < RESERVE_BYTES:
+            self.out_of_room = True
+            raise StorageFull(f"no room left for the results file {self.path} ({room / 1e6:.2f} MB left on its "
+                              f"disk or under the file-size limit); samples up to the last write are kept")
 
     def _write_pending(self) -> None:
         """Append every registered record's new rows, then flush (caller holds the lock)."""
@@ -366,7 +419,7 @@ class SessionStore:
             stream = self._streams.pop(record.group)
             try:
                 n = record.filled
-                if n > stream.written:
+                if n > stream.written and self._can_append():
                     self._append(stream, n)
                     stream.written = n
             finally:
@@ -430,12 +483,15 @@ class SessionStore:
         with self._lock:
             try:
                 try:
-                    self._write_pending()
+                    if self._can_append():
+                        self._write_pending()
                 except Exception as exc:
                     self.error = self.error or exc
                 if self.error is not None:
                     status = "aborted" if status == "complete" else status
-                    reason = "; ".join(filter(None, [reason, f"the writer failed: {self.error!r}"]))
+                    why = str(self.error) if isinstance(self.error, StorageFull) else f"the writer failed: {self.error!r}"
+                    if why not in reason:
+                        reason = "; ".join(filter(None, [reason, why]))
                 for stream in self._streams.values():
                     stream.group.attrs["status"] = status
                     stream.group.attrs["n_samples"] = stream.written
