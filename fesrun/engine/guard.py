@@ -39,7 +39,22 @@ def stop_reason(exc: BaseException) -> str:
     """Return why a run stopped, for the session file and the message."""
     if isinstance(exc, KeyboardInterrupt):
         return "stopped by SIGTERM" if exc.args == ("SIGTERM",) else "stopped by Ctrl-C"
+    if isinstance(exc, FesrunError):
+        return str(exc)                         # fesrun's own errors say what happened
     return f"{type(exc).__name__}: {exc}"
+
+
+def _close_aborted(rig: Rig, store: SessionStore, reason: str) -> str:
+    """Close the session file as ``aborted`` (stimulation is already off); return what became of its samples."""
+    try:
+        store.set_attrs(clamp_counts=rig.clamp_counts())
+    except Exception:
+        pass                                            # (a full disk: the status and reason matter more)
+    try:
+        store.finish("aborted", reason)
+    except FesrunError as exc:
+        return str(exc)
+    return f"the samples are kept in {store.path}"
 
 
 @contextmanager
@@ -56,15 +71,9 @@ def guarded_run(rig: Rig, store: SessionStore) -> Iterator[None]:
     except BaseException as exc:
         rig.stop()                                      # first, whatever happened (stimulation before the rest)
         reason = stop_reason(exc)
-        try:
-            store.set_attrs(clamp_counts=rig.clamp_counts())
-        except Exception:
-            pass                                        # (a full disk: the reason below matters more)
-        finally:
-            store.finish("aborted", reason)             # even if the file can't take more attributes
+        kept = _close_aborted(rig, store, reason)
         if isinstance(exc, (KeyboardInterrupt, FesrunError, OSError)):
-            raise RunAborted(f"{reason}; stimulation is off and the samples are kept in {store.path}",
-                             str(store.path)) from exc
+            raise RunAborted(f"{reason}; stimulation is off and {kept}", str(store.path)) from exc
         raise
     finally:
         rig.close()                                     # (stimulation is already off; a real rig frees its port)

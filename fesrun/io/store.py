@@ -33,9 +33,11 @@ import re
 import socket
 import resource
 import threading
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
+from typing import Iterator
 
 import h5py
 import numpy as np
@@ -56,13 +58,17 @@ RESERVED_ATTRS = frozenset({"format", "fesrun_version", "subject_id", "kind", "s
 _JSON_PREFIX = "json:"
 # Room a file keeps for closing it (the last attributes, status and abort reason): the writer stops
 # appending rows when less than this would be left, so that HDF5 never meets a failed write.
-RESERVE_BYTES = 1 << 20
+RESERVE_BYTES = 256 * 1024
 # A session's expected size per sample for the check before a run: every column of records.COLUMNS
 # and DERIVED, up to 16 float64 columns of a controller's estimates, and HDF5's chunk overhead.
 BYTES_PER_SAMPLE = 2 * (sum(np.dtype(spec[0]).itemsize for spec in {**COLUMNS, **DERIVED}.values()) + 16 * 8)
 
 
-class StorageFull(FesrunError):
+class StorageError(FesrunError):
+    """The session file could not be written or closed (exit code 1; the run, if any, has stopped)."""
+
+
+class StorageFull(StorageError):
     """The session file's disk (or the file-size limit) has no more room: the run stops, the file is kept."""
 
 
@@ -316,10 +322,23 @@ class SessionStore:
             self.finish("aborted", repr(exc))
         return False
 
+    @contextmanager
+    def _writing(self) -> Iterator[None]:
+        """Hold the file's lock; a write HDF5 refuses (it reports a full disk as OSError or RuntimeError)
+        becomes :class:`StorageError`, and the writer appends no more rows."""
+        with self._lock:
+            try:
+                yield
+            except StorageError:
+                raise
+            except (OSError, RuntimeError) as exc:
+                self.error = self.error or exc
+                raise StorageError(f"writing the results file {self.path} failed ({exc})") from exc
+
     def _can_append(self) -> bool:
         """False once the writer ran out of room or the file system refused a write: then only
         the closing attributes are written (into the reserve), so what was flushed stays readable."""
-        return not self.out_of_room and not isinstance(self.error, OSError)
+        return not self.out_of_room and self.error is None
 
     def _check_open(self):
         if self._closed:
@@ -339,7 +358,7 @@ class SessionStore:
         for name in record.specs:
             if np.ndim(record.columns.get(name)) != 1:
                 raise ValueError(f"step {record.group}: column {name} is missing or not 1-D")
-        with self._lock:
+        with self._writing():
             group = self._file["steps"].create_group(record.group)
             group.attrs.update({name: encode_attr(value) for name, value in record.attrs.items()})
             group.attrs["status"] = "running"
@@ -415,13 +434,19 @@ class SessionStore:
             ``"complete"``, ``"aborted"``...
         """
         self._check_open()
-        with self._lock:
+        with self._writing():
             stream = self._streams.pop(record.group)
             try:
                 n = record.filled
-                if n > stream.written and self._can_append():
-                    self._append(stream, n)
-                    stream.written = n
+                if n > stream.written:
+                    if not self._can_append():
+                        status = "aborted"          # its last rows could not be kept
+                    else:
+                        self._append(stream, n)
+                        stream.written = n
+            except BaseException:
+                status = "aborted"
+                raise
             finally:
                 stream.group.attrs["status"] = status
                 stream.group.attrs["n_samples"] = stream.written
@@ -438,7 +463,7 @@ class SessionStore:
             numpy arrays become datasets; everything else an attribute (see :func:`encode_attr`).
         """
         self._check_open()
-        with self._lock:
+        with self._writing():
             fits = self._file["fits"]
             if name in fits:
                 del fits[name]
@@ -457,7 +482,7 @@ class SessionStore:
         if clash:
             raise ValueError(f"set_attrs may not set the store's own attributes {sorted(clash)}")
         encoded = {name: encode_attr(value) for name, value in attrs.items()}
-        with self._lock:
+        with self._writing():
             self._file.attrs.update(encoded)
             self._file.flush()
 
@@ -496,9 +521,19 @@ class SessionStore:
                     stream.group.attrs["status"] = status
                     stream.group.attrs["n_samples"] = stream.written
                 self._file.attrs.update({"status": status, "end_time": _iso(_utc_now()), "abort_reason": reason})
+            except Exception as exc:
+                failure = exc
+            else:
+                failure = None
             finally:
                 self._streams.clear()
-                self._file.close()
+                try:
+                    self._file.close()
+                except Exception as exc:
+                    failure = failure or exc
+        if failure is not None:
+            # (a disk filled by another program faster than the writer's checks of the room)
+            raise StorageError(f"the results file {self.path} could not be closed ({failure}); it may be damaged")
 
 
 # --- reader -------------------------------------------------------------------------------------
