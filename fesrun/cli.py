@@ -273,7 +273,10 @@ def _parse_sets(items: list[str] | None) -> dict:
         key, sep, text = item.partition("=")
         if not sep or not key.strip():
             raise InputError(f"--set {item!r}: expected KEY=VALUE, e.g. --set iterations=4")
-        out[key.strip()] = parse_scalar(text) if text.strip() else ""
+        try:
+            out[key.strip()] = parse_scalar(text) if text.strip() else ""
+        except ValueError as exc:
+            raise InputError(f"--set {item!r}: {exc}") from None
     return out
 
 

@@ -233,13 +233,13 @@ FAILURES = [
     pytest.param("read", N1 + 301, RuntimeError("encoder cable unplugged"), RuntimeError,
                  "RuntimeError: encoder cable unplugged", 300, id="sensor-RuntimeError"),
     pytest.param("read", N1 + 301, DeviceError("load cell timed out"), RunAborted,
-                 "DeviceError: load cell timed out", 300, id="sensor-DeviceError"),
+                 "load cell timed out", 300, id="sensor-DeviceError"),
     pytest.param("send", N1 + 1 + 301, DeviceError("stimulator link lost"), RunAborted,
-                 "DeviceError: stimulator link lost", 300, id="stimulator-DeviceError"),
+                 "stimulator link lost", 300, id="stimulator-DeviceError"),
     pytest.param("advance", N1 + 301, RuntimeError("plant diverged"), RuntimeError,
                  "RuntimeError: plant diverged", 301, id="plant-RuntimeError"),
     pytest.param("read", N1 + 301, KeyboardInterrupt(), RunAborted, "stopped by Ctrl-C", 300, id="Ctrl-C"),
-    pytest.param("late", N1 + 301, None, RunAborted, "DeadlineError: the loop was late", 305, id="deadline"),
+    pytest.param("late", N1 + 301, None, RunAborted, "the loop was late", 305, id="deadline"),
 ]
 
 
@@ -299,7 +299,7 @@ def test_an_error_mid_step_stops_stimulation_first_and_keeps_the_samples(dirs, t
 def test_an_error_in_the_first_step_keeps_its_samples(dirs, trace, at):
     _, results, _ = dirs
     trace.inject("read", at, DeviceError("encoder lost"))
-    with pytest.raises(RunAborted, match="DeviceError: encoder lost"):
+    with pytest.raises(RunAborted, match="^encoder lost"):
         run(prepare(dirs))
     assert_stopped_first(trace, trace.events.index(("failed", "read")))
     (path,) = session_files(results)
@@ -359,7 +359,7 @@ def test_sigterm_in_the_loop_becomes_run_aborted_and_the_handler_is_restored(dir
 
 def test_a_failed_fit_aborts_with_stimulation_off(dirs, trace):
     _, results, subjects = dirs
-    with pytest.raises(RunAborted, match=r"^FitError: no train produced a significant torque") as info:
+    with pytest.raises(RunAborted, match=r"^no train produced a significant torque") as info:
         run(prepare(dirs, "no_threshold.yaml"))
     (path,) = session_files(results)
     assert info.value.results_path == str(path)
@@ -369,7 +369,7 @@ def test_a_failed_fit_aborts_with_stimulation_off(dirs, trace):
     assert trace.events[sends[-1]][1:] == (0.0, 0.0)
     assert_stopped_first(trace, sends[-1])
     data = open_session(path)
-    assert data.attrs["status"] == "aborted" and data.attrs["abort_reason"].startswith("FitError: ")
+    assert data.attrs["status"] == "aborted" and data.attrs["abort_reason"].startswith("no train produced")
     assert list(data.steps) == [STEP1]                  # the next step never started
     assert data.steps[STEP1].attrs["status"] == "complete" and data.steps[STEP1].columns["t_s"].size == N1
     assert data.fits == {}
@@ -401,7 +401,7 @@ def test_a_fit_failing_after_the_last_step_aborts_the_session(dirs, trace, monke
         raise FitError("the identified passive torque has no rest angle between -17 and 149 deg")
 
     monkeypatch.setattr(Identification, "subject", no_rest_angle)
-    with pytest.raises(RunAborted, match="^FitError: the identified passive torque has no rest angle") as info:
+    with pytest.raises(RunAborted, match="^the identified passive torque has no rest angle") as info:
         run(prepare(dirs))
     (path,) = session_files(results)
     assert info.value.results_path == str(path)
@@ -409,7 +409,7 @@ def test_a_fit_failing_after_the_last_step_aborts_the_session(dirs, trace, monke
     assert ("stop",) in trace.events[:failed]            # stimulation ended with the protocol...
     assert not [e for e in trace.events[failed:] if e[0] == "set_pulses"]
     finishes = [e for e in trace.events if e[0] == "finish"]
-    assert finishes == [("finish", "aborted", "FitError: the identified passive torque has no rest angle "
+    assert finishes == [("finish", "aborted", "the identified passive torque has no rest angle "
                                               "between -17 and 149 deg")]
     assert trace.rig.plant.current_mA == 0.0 and not trace.rig.stimulator._device.running
     data = open_session(path)                            # ...and the file is closed, aborted, complete steps

@@ -254,6 +254,9 @@ def test_file_names_and_listing(tmp_path, monkeypatch):
 def test_rejects_reserved_attrs_and_bad_names(tmp_path):
     with pytest.raises(ValueError, match="status"):
         SessionStore.create(tmp_path, "P1", "trial", {"status": "complete"})
-    with pytest.raises(ValueError, match="file name"):
-        SessionStore.create(tmp_path, "../P1", "trial", {})
+    for bad in ("../P1", "P1\n", "P1/x", ""):
+        with pytest.raises(ValueError, match="subject id"):
+            SessionStore.create(tmp_path, bad, "trial", {})
+    with pytest.raises(ValueError, match="session kind"):
+        SessionStore.create(tmp_path, "P1", "trial/../../x", {})
     assert not (tmp_path / "P1").exists()

@@ -7,12 +7,33 @@ Every user-facing file goes through these two functions, so every mistake must c
 from __future__ import annotations
 
 import math
+import os
+import re
 import textwrap
 
 import pytest
 
-from fesrun.errors import InputFileError, ProtocolFileError, RigConfigError, SubjectFileError
-from fesrun.io.yamlio import Document, check_mapping, check_value, format_path, load_document
+from fesrun.errors import (
+    InputError,
+    InputFileError,
+    ProtocolFileError,
+    RigConfigError,
+    SubjectFileError,
+)
+from fesrun.io import textfiles, yamlio
+from fesrun.io.yamlio import (
+    MAX_ALIASES,
+    MAX_DEPTH,
+    MAX_INT,
+    MAX_VALUES,
+    MAX_YAML_BYTES,
+    Document,
+    check_mapping,
+    check_value,
+    format_path,
+    load_document,
+    parse_scalar,
+)
 from fesrun.settings import Key
 
 PATH = "some/file.yaml"
@@ -478,3 +499,295 @@ def test_errors_keep_the_documents_type(error_type):
     d = doc("a: x\n", error_type)
     with pytest.raises(error_type, match=r"a = 'x' is not a number"):
         check_mapping(d, (), d.data, [Key("a", "number")])
+
+
+# -- untrusted files: no hang, no unbounded memory, no traceback -----------------------------------
+
+def finishes(call, timeout_s: float = 10.0):
+    """Run ``call()`` in a daemon thread; fail (rather than hang the suite) if it blocks.
+
+    Only for calls that block in the system (open, read): a thread stuck there releases the GIL.
+    Returns the exception ``call`` raised, or None.
+    """
+    import threading
+    outcome = {}
+
+    def run():
+        try:
+            call()
+            outcome["error"] = None
+        except BaseException as exc:  # noqa: BLE001 - handed to the test
+            outcome["error"] = exc
+
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    thread.join(timeout_s)
+    assert not thread.is_alive(), f"still running after {timeout_s} s: it blocks"
+    return outcome["error"]
+
+
+BILLION_LAUGHS = "a: &a [lol, lol, lol, lol, lol, lol, lol, lol, lol]\n" + "".join(
+    f"{name}: &{name} [{', '.join(['*' + prev] * 9)}]\n" for prev, name in zip("abcdefgh", "bcdefghi"))
+
+
+def test_billion_laughs_is_refused():
+    with raises_at(4, rf"too many aliases: more than {MAX_ALIASES} uses of anchors"):  # at d: [*c, ...]
+        doc(BILLION_LAUGHS)
+
+
+def test_an_alias_expanding_to_too_many_values_is_refused(monkeypatch):
+    monkeypatch.setattr(yamlio, "MAX_VALUES", 1000)
+    text = "big: &big [" + ", ".join(["1"] * 100) + "]\nuses: [" + ", ".join(["*big"] * 20) + "]\n"
+    with raises_at(2, r"the document expands to more than 1000 values \(aliases copy their anchor's value\)"):
+        doc(text)
+    assert len(doc("big: &big [" + ", ".join(["1"] * 100) + "]\nuses: [*big, *big, *big]\n").data["uses"]) == 3
+
+
+def test_too_many_values_are_refused_while_composing(monkeypatch):
+    monkeypatch.setattr(yamlio, "MAX_VALUES", 1000)
+    text = "a: 1\nmany:\n" + "".join(f"  - {i}\n" for i in range(2000))
+    with raises_at(1000, r"the document expands to more than 1000 values"):   # the 1001st value: top, 1, many, 0...
+        doc(text)
+
+
+def test_the_real_limits():
+    assert (MAX_YAML_BYTES, MAX_DEPTH, MAX_ALIASES, MAX_VALUES, MAX_INT) == (2**20, 64, 200, 100_000, 2**63)
+
+
+@pytest.mark.parametrize("text, line", [
+    ("a: &x [*x]\n", 1),
+    ("a: 1\nb: &x\n  c: 1\n  d: *x\n", 4),
+    ("a: &x\n  - 1\n  - [2, *x]\n", 3),
+])
+def test_recursive_alias(text, line):
+    with raises_at(line, r"^some/file\.yaml:\d+: recursive alias \(an anchor used inside itself\)$"):
+        doc(text)
+
+
+@pytest.mark.parametrize("depth", [500, 10_000])
+def test_deeply_nested_flow_lists(depth):
+    with raises_at(1, rf"^some/file\.yaml:1: nested deeper than {MAX_DEPTH} levels$"):
+        doc("a: " + "[" * depth + "]" * depth + "\n")
+
+
+def test_unclosed_deep_nesting_is_refused_not_a_traceback():
+    with raises_at(1, "nested deeper than"):
+        doc("a: " + "[" * 10_000 + "\n")
+
+
+def test_nesting_limit_is_exact_and_names_the_line():
+    def nested(levels: int) -> str:   # the top mapping, then levels - 1 mappings inside one another
+        return "".join("  " * i + f"k{i}:\n" for i in range(levels - 1)) + "  " * (levels - 1) + "v: 1\n"
+    assert doc(nested(MAX_DEPTH)).data["k0"]["k1"]["k2"] is not None
+    with raises_at(MAX_DEPTH + 1, rf"nested deeper than {MAX_DEPTH} levels"):   # the 65th starts on line 65
+        doc(nested(MAX_DEPTH + 1))
+
+
+def test_nesting_by_alias_expansion_is_limited_too():
+    half = MAX_DEPTH // 2 + 1
+    text = f"a: &a {'[' * half}1{']' * half}\nb: {'[' * half}*a{']' * half}\n"
+    with raises_at(2, "nested deeper than 64 levels"):     # at the alias whose copy goes too deep
+        doc(text)
+
+
+def test_a_recursion_error_in_the_composer_is_reported(monkeypatch):
+    monkeypatch.setattr(yamlio, "MAX_DEPTH", 10**9)       # the safety net under the depth limit
+    with raises_at(1, "nested deeper than"):
+        doc("a: " + "[" * 10_000 + "]" * 10_000 + "\n")
+
+
+@pytest.mark.parametrize("digits, shown", [
+    ("7" * 400, "7" * 20 + "..."),
+    ("7" * 5000, "7" * 20 + "..."),                      # more digits than Python's int() converts
+    ("-" + "7" * 30, "-" + "7" * 19 + "..."),
+    ("9223372036854775809", "9223372036854775809"),      # 2**63 + 1
+    ("0x" + "f" * 17, "0x" + "f" * 17),
+    ("1:" * 100_000 + "1", "1:" * 10 + "..."),             # base 60: quadratic to compute, refused unread
+])
+def test_integers_out_of_range(digits, shown):
+    with raises_at(2, rf"^some/file\.yaml:2: integer {re.escape(shown)} is out of range "
+                      rf"\(whole numbers must be within \+-2\*\*63\)$"):
+        doc(f"a: 1\nb: {digits}\n")
+
+
+def test_integers_at_the_limit_are_read():
+    d = doc(f"a: {2**63}\nb: {-2**63}\nc: 0b{'1' * 63}\n").data
+    assert d == {"a": 2**63, "b": -2**63, "c": 2**63 - 1}
+
+
+@pytest.mark.parametrize("key, match", [
+    (Key("a", "number", hi=10.0), r"a = 10000000000000000000\.\.\. is outside \[-inf, 10\]"),
+    (Key("a", "int"), r"a = 10000000000000000000\.\.\. is outside \[-inf, inf\]"),
+    (Key("a", "number"), r"a = 10000000000000000000\.\.\. is outside"),
+])
+def test_check_number_of_an_int_too_large_for_a_float(key, match):
+    d = doc("a: 1\n")
+    with raises_at(1, match):
+        check_value(d, ("a",), 10**400, key)
+    with raises_at(1, r"a = \(an integer of about 5001 digits\) is outside"):
+        check_value(d, ("a",), 10**5000, key)
+
+
+def test_a_long_run_of_digits_is_text_quickly():
+    # the old number pattern backtracked quadratically: 20 000 digits took seconds, 1 MiB hours
+    text = "1" * 20_000 + "x"
+    assert doc(f"a: {text}\n").data["a"] == text
+
+
+def test_legitimate_anchors_and_aliases():
+    text = """\
+    defaults: &rest {duration_s: 60}
+    knee: &knee [0, 10, 20]
+    steps:
+      - rest: *rest
+      - push_pull: {knee_deg: *knee}
+      - rest: *rest
+    """
+    d = doc(text)
+    assert d.data["steps"] == [{"rest": {"duration_s": 60}}, {"push_pull": {"knee_deg": [0, 10, 20]}},
+                               {"rest": {"duration_s": 60}}]
+    assert d.data["steps"][0]["rest"] is not d.data["steps"][2]["rest"]       # copies, not shared
+    assert d.line(("steps", 2, "rest")) == 6                                  # the alias's line
+    assert d.line(("steps", 1, "push_pull", "knee_deg")) == 5
+    assert d.line(("steps", 2, "rest", "duration_s")) == 1                    # inside: the anchor's lines
+
+
+def test_many_aliases_up_to_the_limit():
+    text = "d: &d 1\nl: [" + ", ".join(["*d"] * MAX_ALIASES) + "]\n"
+    assert doc(text).data["l"] == [1] * MAX_ALIASES
+    with raises_at(2, "too many aliases"):
+        doc("d: &d 1\nl: [" + ", ".join(["*d"] * (MAX_ALIASES + 1)) + "]\n")
+
+
+# -- what a file name points to -------------------------------------------------------------------
+
+def test_dev_zero_is_refused():
+    if not os.path.exists("/dev/zero"):
+        pytest.skip("no /dev/zero")
+    with pytest.raises(InputFileError) as info:
+        load_document("/dev/zero")
+    assert str(info.value) == ("/dev/zero: can't read the file: not a regular file (a character device); "
+                               "give a YAML file")
+
+
+def make_fifo(tmp_path):
+    if not hasattr(os, "mkfifo"):
+        pytest.skip("no FIFOs here")
+    path = tmp_path / "pipe.yaml"
+    os.mkfifo(path)
+    return path
+
+
+def test_a_fifo_is_refused_at_once(tmp_path):
+    path = make_fifo(tmp_path)
+    error = finishes(lambda: load_document(path, ProtocolFileError))
+    assert isinstance(error, ProtocolFileError)
+    assert str(error) == f"{path}: can't read the file: not a regular file (a FIFO); give a YAML file"
+
+
+def test_a_fifo_swapped_in_after_the_check_is_refused_too(tmp_path, monkeypatch):
+    path, regular = make_fifo(tmp_path), tmp_path / "regular.yaml"
+    regular.write_text("a: 1\n", encoding="utf-8")
+    real_stat = os.stat
+    monkeypatch.setattr(textfiles.os, "stat", lambda p, *a, **k: real_stat(regular if str(p) == str(path) else p,
+                                                                          *a, **k))
+    error = finishes(lambda: load_document(path))
+    assert isinstance(error, InputFileError) and "not a regular file (a FIFO)" in str(error)
+
+
+def test_a_directory_is_refused(tmp_path):
+    with pytest.raises(SubjectFileError) as info:
+        load_document(tmp_path, SubjectFileError)
+    assert str(info.value) == f"{tmp_path}: can't read the file: not a regular file (a directory); give a YAML file"
+
+
+def test_a_file_over_the_limit_is_refused(tmp_path):
+    path = tmp_path / "huge.yaml"
+    path.write_bytes(b"a: 1\n" + b"#" * MAX_YAML_BYTES)
+    with pytest.raises(InputFileError) as info:
+        load_document(path)
+    assert str(info.value) == f"{path}: the file is larger than 1 MiB (the limit for a YAML file)"
+
+
+def test_the_size_limit_is_exact(tmp_path, monkeypatch):
+    monkeypatch.setattr(yamlio, "MAX_YAML_BYTES", 10)
+    path = tmp_path / "small.yaml"
+    path.write_bytes(b"a: 1234567")                       # 10 bytes
+    assert load_document(path).data == {"a": 1234567}
+    path.write_bytes(b"a: 12345678")                      # 11 bytes
+    with pytest.raises(InputFileError, match=r"the file is larger than 10 bytes \(the limit for a YAML file\)$"):
+        load_document(path)
+
+
+def test_undecodable_file_names_the_line(tmp_path):
+    path = tmp_path / "latin1.yaml"
+    path.write_bytes("a: 1\nname: caf\xe9\n".encode("latin-1"))
+    with pytest.raises(InputFileError) as info:
+        load_document(path)
+    assert info.value.line == 2
+    assert str(info.value) == f"{path}:2: can't read the file: not UTF-8 text (byte 0xe9); save it as UTF-8"
+
+
+def test_a_name_with_a_nul_byte_is_refused():
+    with pytest.raises(InputFileError, match="can't read the file"):
+        load_document("bad\0name.yaml")
+
+
+# -- parse_scalar: a command-line value read as in a file ---------------------------------------------
+
+@pytest.mark.parametrize("text, value", [
+    ("3", 3), ("-3", -3), ("0x10", 16), ("2.5", 2.5), ("1e300", 1e300), ("1e-10", 1e-10), ("3.0e5", 3.0e5),
+    ("true", True), ("false", False), ("yes", True), ("null", None), ("~", None),
+    ("abc", "abc"), ("'3'", "3"), ('"1e-10"', "1e-10"), (" 4 ", 4), ("5 # a comment", 5),
+    ("[1, 2]", "[1, 2]"), ("a: b", "a: b"), ("*nothing", "*nothing"), ("'unclosed", "'unclosed"),
+    ("[" * 10_000, "[" * 10_000), (str(2**63), 2**63),
+])
+def test_parse_scalar(text, value):
+    got = parse_scalar(text)
+    assert got == value and type(got) is type(value)
+
+
+@pytest.mark.parametrize("text", ["7" * 400, "7" * 5000, str(2**63 + 1)])
+def test_parse_scalar_refuses_an_integer_out_of_range(text):
+    with pytest.raises(ValueError, match=r"^integer \d{19,20}(\.\.\.)? is out of range"):
+        parse_scalar(text)
+
+
+@pytest.mark.parametrize("text", ["1e300", "1e-10", "3", "true", "'3'", "2.5", "0x1f", "1_000", ".inf", "text"])
+def test_parse_scalar_agrees_with_a_file(text):
+    from_file = doc(f"v: {text}\n").data["v"]
+    got = parse_scalar(text)
+    assert got == from_file and type(got) is type(from_file)
+
+
+# -- the CSV table of `report stats --table` -------------------------------------------------------
+
+def test_read_table_refuses_a_fifo_and_dev_zero(tmp_path):
+    from fesrun.analysis.report import read_table
+    path = make_fifo(tmp_path)
+    error = finishes(lambda: read_table(path))
+    assert isinstance(error, InputError)
+    assert str(error) == f"{path}: can't read the file: not a regular file (a FIFO); give a CSV table"
+    if os.path.exists("/dev/zero"):
+        with pytest.raises(InputError, match=r"^/dev/zero: can't read the file: not a regular file "
+                                             r"\(a character device\); give a CSV table$"):
+            read_table("/dev/zero")
+
+
+def test_read_table_refuses_a_missing_or_huge_table(tmp_path, monkeypatch):
+    from fesrun.analysis import report
+    with pytest.raises(InputError, match=r"absent\.csv: file not found$"):
+        report.read_table(tmp_path / "absent.csv")
+    monkeypatch.setattr(report, "MAX_TABLE_BYTES", 100)
+    path = tmp_path / "big.csv"
+    path.write_text("subject,condition,x\n" + "1,A,1.0\n" * 20, encoding="utf-8")
+    with pytest.raises(InputError, match=r"the file is larger than 100 bytes \(the limit for a CSV table\)$"):
+        report.read_table(path)
+
+
+def test_read_table_reports_a_field_too_large_for_csv(tmp_path):
+    from fesrun.analysis.report import read_table
+    path = tmp_path / "wide.csv"
+    path.write_text("subject,condition,x\n1,A,1.0\n1,B,\"" + "9" * 200_000 + "\"\n", encoding="utf-8")
+    with pytest.raises(InputError, match=r"wide\.csv:3: not a CSV table: field larger than field limit"):
+        read_table(path)

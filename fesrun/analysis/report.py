@@ -11,9 +11,11 @@ condition are averaged before the paired test, as the source averaged its five t
 from __future__ import annotations
 
 import csv
+import functools
 import io
 import json
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -22,6 +24,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..io.store import decode_attr, open_session
+from ..io.textfiles import MIB, read_user_text
 
 
 @dataclass(frozen=True)
@@ -84,23 +87,43 @@ def collect_sessions(results_dir: str | Path) -> tuple[list[MetricRow], list[str
     return rows, notes
 
 
+MAX_TABLE_BYTES = 16 * MIB
+"""The largest CSV table read (a table of every trial of a large study is well under a megabyte);
+a larger file, or one that is not a regular file (a FIFO, /dev/zero), is refused before it can fill memory."""
+
+
+def _table_error(path: Path, line: int | None, message: str) -> InputError:
+    """The error for ``path`` (at ``line`` if known): ``table.csv:12: message``."""
+    return InputError(f"{path}{'' if line is None else f':{line}'}: {message}")
+
+
+def _csv_rows(path: Path, lines: list[tuple[int, str]]) -> Iterator[list[str]]:
+    """The CSV rows of ``lines`` (line number, text); a CSV error (e.g. a field over the csv module's
+    field_size_limit) is an :class:`InputError` at its line."""
+    reader = csv.reader(io.StringIO("\n".join(line for _, line in lines)))
+    try:
+        yield from reader
+    except csv.Error as exc:
+        line_no = lines[min(max(reader.line_num, 1), len(lines)) - 1][0]
+        raise _table_error(path, line_no, f"not a CSV table: {exc}") from None
+
+
 def read_table(path: str | Path) -> list[MetricRow]:
     """Read a long-format CSV table (see the module docstring).
 
     Raises
     ------
     InputError
-        Missing file or columns, a value that isn't a number (``file:line``).
+        Missing file or columns, a value that isn't a number (``file:line``), a file that is not a
+        regular file or is larger than MAX_TABLE_BYTES (see :func:`fesrun.io.textfiles.read_user_text`).
     """
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"{path}: can't read the table ({exc})") from None
+    text = read_user_text(path, functools.partial(_table_error, path), limit_bytes=MAX_TABLE_BYTES,
+                          what="a CSV table", encoding="utf-8-sig")
     lines = [(i + 1, line) for i, line in enumerate(text.splitlines()) if line.strip() and not line.lstrip().startswith("#")]
     if not lines:
         raise InputError(f"{path}: the table is empty")
-    reader = csv.reader(io.StringIO("\n".join(line for _, line in lines)))
+    reader = _csv_rows(path, lines)
     header = [h.strip() for h in next(reader)]
     missing = [c for c in ("subject", "condition") if c not in header]
     if missing:
