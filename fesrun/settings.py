@@ -29,6 +29,10 @@ class Key:
         Inclusive bounds of a number (each item of a list).
     lo_open : bool
         The lower bound is exclusive (``> lo``).
+    plausible : (float, float) or None
+        Inclusive range of a believable value, inside ``lo..hi``: outside it the value is accepted
+        with a warning (a hard bound refuses; this one only asks the user to check the file).
+        Reported by the readers that collect warnings (subject files, :mod:`fesrun.io.subjects`).
     choices : tuple
         Allowed strings.
     help : str
@@ -45,3 +49,12 @@ class Key:
     choices: tuple = ()
     help: str = ""
     min_items: int = 1
+    plausible: tuple[float, float] | None = None
+
+    def __post_init__(self):
+        # a schema's mistake, caught where it is declared: the plausible range lies inside the hard one
+        if self.plausible is not None:
+            p_lo, p_hi = self.plausible
+            if not (p_lo <= p_hi and (self.lo is None or p_lo >= self.lo) and (self.hi is None or p_hi <= self.hi)
+                    and not (self.lo_open and p_lo == self.lo)):
+                raise ValueError(f"key {self.name}: plausible range {self.plausible} is not inside its bounds")

@@ -228,7 +228,7 @@ def line_of(text: str, needle: str) -> int:
 
 
 @pytest.mark.parametrize("case", ["unknown-knee-key", "missing-activation", "saturation-below-threshold",
-                                  "saturation-above-max", "string-parameter", "negative-alpha", "syntax-error",
+                                  "time-constant-below-floor", "string-parameter", "negative-alpha", "syntax-error",
                                   "no-file"])
 def test_identify_bad_plant(tmp_path, dirs, case):
     if case == "unknown-knee-key":
@@ -240,9 +240,9 @@ def test_identify_bad_plant(tmp_path, dirs, case):
     elif case == "saturation-below-threshold":
         text = plant_text("saturation_mA: 76.8", "saturation_mA: 20.0")
         needle, message = "saturation_mA", "stimulation.saturation_mA = 20 must be above threshold_mA = 23.2"
-    elif case == "saturation-above-max":
-        text = plant_text("saturation_mA: 76.8", "saturation_mA: 90.0")
-        needle, message = "saturation_mA", "stimulation.saturation_mA = 90 is above max_mA = 80"
+    elif case == "time-constant-below-floor":
+        text = plant_text("Ta: 0.18", "Ta: 0.001")
+        needle, message = "Ta:", "activation.Ta = 0.001 is outside [0.002, 10]"
     elif case == "string-parameter":
         text = plant_text("  c0: 50.9", "  c0: fifty")
         needle, message = "c0:", "knee.c0 = 'fifty' is not a number (N m)"

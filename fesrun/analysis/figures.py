@@ -38,12 +38,15 @@ returns a session's figures by name without writing them.
 
 from __future__ import annotations
 
+import io
 import re
 import warnings
 from collections import defaultdict
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable
 
+from ..io.atomic import write_atomic
+from ..io.names import inside
 from ..io.store import SessionData, StepData, list_sessions, open_session
 from ..protocol.kinds import StepFigure
 from ..protocol.registry import STEP_KINDS
@@ -136,10 +139,13 @@ def contractions_comparison_figure(sessions: list[SessionData]) -> "Figure | Non
 # --- which figures a session has, and saving them ---------------------------------------------
 
 def _save(fig: "Figure", out_dir: Path, stem: str) -> list[Path]:
+    """Save ``fig`` as PNG and PDF, each written whole or not at all (``stem`` holds names from a file: checked)."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    paths = [out_dir / f"{stem}.png", out_dir / f"{stem}.pdf"]
-    fig.savefig(paths[0], dpi=DPI)
-    fig.savefig(paths[1])
+    paths = []
+    for suffix, options in ((".png", {"dpi": DPI}), (".pdf", {})):
+        buffer = io.BytesIO()
+        fig.savefig(buffer, format=suffix[1:], **options)
+        paths.append(write_atomic(inside(out_dir, stem + suffix), buffer.getvalue()))
     return paths
 
 

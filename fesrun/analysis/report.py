@@ -23,6 +23,8 @@ import h5py
 import numpy as np
 
 from ..errors import InputError
+from ..io.atomic import write_atomic
+from ..io.names import inside
 from ..io.store import decode_attr, open_session
 from ..io.textfiles import MIB, read_user_text
 
@@ -287,12 +289,20 @@ def write_csv(table: PairedTable, path: str | Path) -> Path:
     """Write the table (units, mean and SD rows) as CSV."""
     path = Path(path)
     a, b = table.conditions
-    with path.open("w", newline="", encoding="utf-8") as f:
-        writer = csv.writer(f)
-        writer.writerow(["subject", "leg", f"{a}_{table.metric}", f"{b}_{table.metric}", "difference", "trials"])
-        for row in summary_rows(table):
-            writer.writerow([f"{v:.6g}" if isinstance(v, float) else v for v in row])
-    return path
+    text = io.StringIO(newline="")
+    writer = csv.writer(text)
+    writer.writerow(["subject", "leg", f"{a}_{table.metric}", f"{b}_{table.metric}", "difference", "trials"])
+    for row in summary_rows(table):
+        writer.writerow([f"{v:.6g}" if isinstance(v, float) else v for v in row])
+    return _write_output(path, text.getvalue(), "--csv")
+
+
+def _write_output(path: Path, data: str | bytes, option: str) -> Path:
+    """Write one output file atomically; a folder that can't take it is the user's input (exit 2)."""
+    try:
+        return write_atomic(path, data)
+    except OSError as exc:
+        raise InputError(f"{option}: can't write {path} ({exc.strerror or exc})") from None
 
 
 def as_json(table: PairedTable, result) -> dict:
@@ -342,12 +352,21 @@ def export(results_dir: str | Path, subject_id: str, fmt: str, session: str | No
         raise InputError(f"--format {fmt!r}: use mat or csv")
     results_dir = Path(results_dir)
     out = Path(out_dir) if out_dir else results_dir / subject_id / "export"
-    out.mkdir(parents=True, exist_ok=True)
+    sessions = _sessions(results_dir, subject_id, session)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out} is a file, not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"--out {out}: can't create the folder ({exc.strerror or exc})") from None
     written = []
-    for path in _sessions(results_dir, subject_id, session):
-        data = open_session(path)
+    for path in sessions:
+        try:
+            data = open_session(path)
+        except (OSError, KeyError, ValueError) as exc:
+            raise InputError(f"{path}: not a readable fesrun session file ({exc})") from None
         if fmt == "mat":
-            written.append(_export_mat(data, out / f"{path.stem}.mat"))
+            written.append(_export_mat(data, inside(out, f"{path.stem}.mat")))
         else:
             written += _export_csv(data, out, path.stem)
     return written
@@ -361,26 +380,26 @@ def _export_mat(data, path: Path) -> Path:
             **{_matlab_name(c): np.asarray(v) for c, v in step.columns.items()},
             "units": {_matlab_name(c): u for c, u in step.units.items()},
             "attrs": json.dumps(step.attrs, default=str)}
-    savemat(path, content, long_field_names=True, do_compression=True)
-    return path
+    buffer = io.BytesIO()
+    savemat(buffer, content, long_field_names=True, do_compression=True)
+    return _write_output(path, buffer.getvalue(), "--out")
 
 
 def _export_csv(data, out: Path, stem: str) -> list[Path]:
     written = []
     for group, step in data.steps.items():
-        path = out / f"{stem}_{group}.csv"
+        path = inside(out, f"{stem}_{group}.csv")     # (a step's name comes from the file: checked)
         names = list(step.columns)
-        with path.open("w", newline="", encoding="utf-8") as f:
-            writer = csv.writer(f)
-            writer.writerow([f"{n} [{step.units.get(n, '')}]" if step.units.get(n) else n for n in names])
-            columns = [step.columns[n] for n in names]
-            for i in range(len(columns[0]) if columns else 0):
-                writer.writerow([_cell(c[i]) for c in columns])
-        written.append(path)
-    attrs = out / f"{stem}_attrs.json"
-    attrs.write_text(json.dumps({"session": data.attrs, "steps": {g: s.attrs for g, s in data.steps.items()}},
-                                default=str, indent=1), encoding="utf-8")
-    written.append(attrs)
+        text = io.StringIO(newline="")
+        writer = csv.writer(text)
+        writer.writerow([f"{n} [{step.units.get(n, '')}]" if step.units.get(n) else n for n in names])
+        columns = [step.columns[n] for n in names]
+        for i in range(len(columns[0]) if columns else 0):
+            writer.writerow([_cell(c[i]) for c in columns])
+        written.append(_write_output(path, text.getvalue(), "--out"))
+    attrs = json.dumps({"session": data.attrs, "steps": {g: s.attrs for g, s in data.steps.items()}},
+                       default=str, indent=1)
+    written.append(_write_output(inside(out, f"{stem}_attrs.json"), attrs, "--out"))
     return written
 
 

@@ -132,22 +132,25 @@ class PIDController:
 
 # -- settings and builders -----------------------------------------------------------------------
 
+# Upper bounds on the gains: with kp = 100 per rad, a 0.6 deg error already asks for full stimulation,
+# so a larger gain only makes the loop switch on sensor noise (a typo such as 1e300, not a tuning).
+KP_MAX, KI_MAX, KD_MAX = 100.0, 100.0, 20.0
 _CUTOFF = Key("velocity_cutoff_Hz", "number", default=10.0, lo=0.0, lo_open=True, hi=500.0,
               help="corner of the velocity filter (filtered difference of the angle), Hz")
 KEYS: dict[str, list[Key]] = {
     "pd": [
-        Key("kp", "number", default=1.9, lo=0.0, help="proportional gain, normalised stimulation per rad "
+        Key("kp", "number", default=1.9, lo=0.0, hi=KP_MAX, help="proportional gain, normalised stimulation per rad "
             "(Table 3.1, subject 1 right leg)"),
-        Key("kd", "number", default=0.5, lo=0.0, help="derivative gain, normalised stimulation per rad/s "
+        Key("kd", "number", default=0.5, lo=0.0, hi=KD_MAX, help="derivative gain, normalised stimulation per rad/s "
             "(Table 3.1, subject 1 right leg)"),
         _CUTOFF,
     ],
     "pid": [
-        Key("kp", "number", default=3.0, lo=0.0, help="proportional gain, per rad (section 4.3 gives no gains: "
+        Key("kp", "number", default=3.0, lo=0.0, hi=KP_MAX, help="proportional gain, per rad (section 4.3 gives no gains: "
             "the defaults hold 40 deg on the virtual participants P1-P3 within 1 deg after 4 s, overshoot < 4 deg)"),
-        Key("ki", "number", default=2.0, lo=0.0, help="integral gain, per rad s (section 4.3 gives no gains; "
+        Key("ki", "number", default=2.0, lo=0.0, hi=KI_MAX, help="integral gain, per rad s (section 4.3 gives no gains; "
             "see kp)"),
-        Key("kd", "number", default=0.8, lo=0.0, help="derivative gain, per rad/s (section 4.3 gives no gains; "
+        Key("kd", "number", default=0.8, lo=0.0, hi=KD_MAX, help="derivative gain, per rad/s (section 4.3 gives no gains; "
             "see kp)"),
         _CUTOFF,
         Key("integral_limit", "number", default=None, lo=0.0, lo_open=True,

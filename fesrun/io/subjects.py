@@ -14,22 +14,29 @@ virtual participant can stand in for a person::
 Units (names as in the source's Table 2.1 / 3.1): alpha 1/(kg m^2), beta 1/s^2, angles rad,
 d1 d3 d5 c0 c1 c2 N m (per rad, rad^2 for c1, c2), d2 N m s/rad, d4 d6 1/rad, c3 s/rad,
 Ta T_f T_r s, mu_min dimensionless.
+
+Every model parameter has hard bounds (outside them the file is refused, ``file:line``) and a
+plausible range (outside it the file loads, and :attr:`Subject.warnings` says what to check);
+:func:`plausible_ranges` lists them, ``docs/subject-ranges.md`` shows them.
 """
 
 from __future__ import annotations
 
-import os
-import tempfile
+import math
 from dataclasses import asdict
 from pathlib import Path
+from typing import NamedTuple
 
 import yaml
 
 from ..errors import InputError, SubjectFileError
-from ..models import FatigueParams, KneeParams
+from ..models import FatigueParams, KneeParams, normalized_stimulation
 from ..models.subject import PARAM_UNITS, Stimulation, Subject
 from ..settings import Key
-from .yamlio import Document, check_mapping, load_document
+from .atomic import write_atomic
+from .history import keep_previous
+from .names import check_id
+from .yamlio import Document, _range_text, check_mapping, format_path, load_document
 
 _KNEE_MEANING = {"alpha": "1/J", "beta": "m g l_c / J", "c4": "eccentric plateau of eq. 2.5"}
 
@@ -43,31 +50,93 @@ def _knee_help(name: str) -> str:
     return f"{meaning} in {unit}" if unit else f"{meaning}, dimensionless"
 
 
+# -- hard bounds refuse, plausible ranges warn --------------------------------------------------
+# A hard bound (Key.lo/hi) refuses a value the simulator or a controller can't work with. A
+# plausible range (Key.plausible) holds the source's participants (Tables 2.1, 3.1, 6.1) and
+# fresh identifications of each with a wide margin: outside it the file loads, with a warning.
+
+MIN_TIME_CONSTANT_S = 2e-3
+"""Smallest ``Ta``, ``T_f``, ``T_r`` in s a subject file may hold.
+
+Explicit RK4 on a first-order lag ``x' = -x/T`` is stable only for steps ``h < 2.785 T``. fesrun
+steps the plant at <= 1 ms (the sim rig's ``substep_s``) and the fits' forward model at up to 5 ms
+(``identify.sinusoid``), so ``T < 1.8 ms`` diverges there (and is far below the 10 ms control
+sample anyway). It lies below the activation fit's 3 ms search floor (``identify.joint.TA_BOUNDS``)
+and the fatigue fits' floors, so any fit reads back.
+"""
+
+MIN_ECCENTRIC_PLATEAU = 1.0
+"""Smallest ``c4``: eq. 2.5's plateau ``min(..., c4)`` must leave ``psi_v(0) = 1``.
+
+``core.torque_velocity`` clips at ``c4`` everywhere, at rest too: ``c4 < 1`` would scale every
+isometric torque by ``c4``, while the torque-length parabola ``c0..c2`` is measured at rest with
+``psi_v(0) = 1`` (Test 3); ``c4 <= 0`` leaves no muscle torque at all. Refused, not warned.
+"""
+
 _POSITIVE = {"alpha", "beta", "d2"}
-KNEE_KEYS = [Key(name, "number", required=name != "c4", lo=0.0 if name in _POSITIVE else None,
-                 lo_open=name in _POSITIVE, help=_knee_help(name))
+# Knee: Table 2.1's P1-P3, Table 6.1's SCI1, and fits of them; wide where eq. 2.2's terms trade off.
+_KNEE_PLAUSIBLE = {
+    "alpha": (0.5, 10.0),        # J = 0.1..2 kg m^2 (source: SCI1 0.275, P1-P3 0.76-0.85)
+    "beta": (10.0, 150.0),       # source 40-64 1/s^2
+    "theta_eq": (-0.5, 1.0),     # source 0.26-0.56 rad; fesrun's pi/2 - rest angle: a rest at 33-119 deg
+    "phi0": (-10.0, 10.0),       # source 0-0.5; undetermined by Test 2 when d6 is slow (fits of P2: -1.9, -9.5)
+    "d1": (0.0, 50.0),           # source 0.86-17
+    "d2": (0.05, 20.0),          # source 0.6-5.5
+    "d3": (0.0, 10.0),           # source 1e-12-0.005
+    "d4": (1.0, 60.0),           # source 5-16; Test 2's grid reaches 60 (identify.passive)
+    "d5": (0.0, 200.0),          # source 0.03-99
+    "d6": (-250.0, -0.5),        # source -1.7 to -94; Test 2's fit stops at -200 (identify.passive)
+    "c0": (0.0, 200.0),          # source 42-58
+    "c1": (-50.0, 600.0),        # source 21-282
+    "c2": (-400.0, 0.0),         # source -23 to -125; a convex (c2 > 0) torque-length curve is not a muscle's
+    "c3": (0.0, 5.0),            # source 0.04-1.28; Test 5's fit searches 0-8 (identify.sinusoid)
+    "c4": (MIN_ECCENTRIC_PLATEAU, 2.0),  # eccentric force of a muscle: up to ~1.8x isometric
+}
+KNEE_KEYS = [Key(name, "number", required=name != "c4",
+                 lo=0.0 if name in _POSITIVE else MIN_ECCENTRIC_PLATEAU if name == "c4" else None,
+                 lo_open=name in _POSITIVE, plausible=_KNEE_PLAUSIBLE[name], help=_knee_help(name))
              for name in KneeParams.names()]
-ACTIVATION_KEYS = [Key("Ta", "number", required=True, lo=0.0, lo_open=True, hi=10.0,
+# Activation: Table 2.1's 0.18-0.24 s, Table 3.1's 2/w = 0.16-0.3 s, Table 6.1's 0.02 s.
+ACTIVATION_KEYS = [Key("Ta", "number", required=True, lo=MIN_TIME_CONSTANT_S, hi=10.0, plausible=(0.01, 1.0),
                        help="activation time constant in s")]
+# Fatigue: Table 3.1's legs T_f 20-102 s, T_r 72-183 s, mu_min 0-0.38; Table 6.1's 2.9 s, 30 s, 0.
 FATIGUE_KEYS = [
-    Key("T_f", "number", required=True, lo=0.0, lo_open=True, help="fatigue time constant in s"),
-    Key("T_r", "number", required=True, lo=0.0, lo_open=True, help="recovery time constant in s"),
-    Key("mu_min", "number", required=True, lo=0.0, hi=1.0, help="fitness when fully fatigued, 0..1"),
+    Key("T_f", "number", required=True, lo=MIN_TIME_CONSTANT_S, plausible=(1.0, 1000.0),
+        help="fatigue time constant in s"),
+    Key("T_r", "number", required=True, lo=MIN_TIME_CONSTANT_S, plausible=(5.0, 3600.0),
+        help="recovery time constant in s"),
+    Key("mu_min", "number", required=True, lo=0.0, hi=1.0, plausible=(0.0, 0.8),
+        help="fitness when fully fatigued, 0..1"),
 ]
-# The pulse train: parameters identified with one hold only for it (section 2.2.1).
+# Currents: Table 2.1's I_t 23-39 and I_s 77-80 mA, Table 3.1's v_min 23-30 and v_max 70-80 mA
+# (400 us surface pulses). max_mA spans both: below any threshold nothing contracts, above any
+# saturation nothing is gained.
+_THRESHOLD_PLAUSIBLE_mA = (5.0, 80.0)
+_SATURATION_PLAUSIBLE_mA = (15.0, 120.0)
+# The pulse train: parameters identified with one hold only for it (section 2.2.1). The source
+# used 35 Hz, 400 us; below ~15 Hz a contraction doesn't fuse, above ~60 Hz it fatigues fast.
 PULSE_KEYS = [
-    Key("frequency_Hz", "number", default=35.0, lo=1.0, hi=100.0, help="pulse frequency, Hz"),
-    Key("pulse_width_us", "number", default=400.0, lo=20.0, hi=500.0, help="pulse width, us"),
+    Key("frequency_Hz", "number", default=35.0, lo=1.0, hi=100.0, plausible=(15.0, 60.0), help="pulse frequency, Hz"),
+    Key("pulse_width_us", "number", default=400.0, lo=20.0, hi=500.0, plausible=(100.0, 500.0),
+        help="pulse width, us"),
 ]
 STIMULATION_KEYS = [
-    Key("threshold_mA", "number", lo=0.0, hi=130.0, help="current of the first significant contraction, mA"),
-    Key("saturation_mA", "number", lo=0.0, hi=130.0, help="current of the largest contraction, mA"),
-    Key("threshold_rule_mA", "number", lo=0.0, hi=130.0, help="threshold by the source's 3-sigma rule, mA"),
-    Key("saturation_rule_mA", "number", lo=0.0, hi=130.0, help="saturation by the source's 1 % rule, mA"),
+    Key("threshold_mA", "number", lo=0.0, hi=130.0, plausible=_THRESHOLD_PLAUSIBLE_mA,
+        help="current of the first significant contraction, mA"),
+    Key("saturation_mA", "number", lo=0.0, hi=130.0, plausible=_SATURATION_PLAUSIBLE_mA,
+        help="current of the largest contraction, mA"),
+    Key("threshold_rule_mA", "number", lo=0.0, hi=130.0, plausible=_THRESHOLD_PLAUSIBLE_mA,
+        help="threshold by the source's 3-sigma rule, mA"),
+    Key("saturation_rule_mA", "number", lo=0.0, hi=130.0, plausible=_SATURATION_PLAUSIBLE_mA,
+        help="saturation by the source's 1 % rule, mA"),
     *PULSE_KEYS,
     Key("max_mA", "number", default=80.0, lo=0.0, lo_open=True, hi=130.0,
+        plausible=(_THRESHOLD_PLAUSIBLE_mA[0], _SATURATION_PLAUSIBLE_mA[1]),
         help="highest current this participant may receive, mA"),
 ]
+# The model's sections, in file order: what the plausibility check and plausible_ranges() cover.
+MODEL_SECTIONS = {"knee": KNEE_KEYS, "activation": ACTIVATION_KEYS, "stimulation": STIMULATION_KEYS,
+                  "fatigue": FATIGUE_KEYS}
 TOP_KEYS = [
     Key("id", "str", required=True, help="subject identifier"),
     Key("description", "str", default=""),
@@ -79,26 +148,111 @@ TOP_KEYS = [
 ]
 
 
+class PlausibleRange(NamedTuple):
+    """One parameter's ranges (a row of ``docs/subject-ranges.md``).
+
+    ``lo..hi``: plausible, inclusive (outside: a warning). ``hard_lo..hard_hi``: accepted at all
+    (outside: the file is refused), ``-inf``/``inf`` where unbounded; ``hard_lo_open``: ``hard_lo``
+    itself is refused.
+    """
+
+    section: str
+    name: str
+    unit: str
+    lo: float
+    hi: float
+    hard_lo: float
+    hard_hi: float
+    hard_lo_open: bool = False
+
+
+def plausible_ranges() -> list[PlausibleRange]:
+    """Return the plausible and hard range of every model parameter of a subject file, in file order."""
+    return [PlausibleRange(section, key.name, PARAM_UNITS.get(key.name, ""), *key.plausible,
+                           -math.inf if key.lo is None else key.lo, math.inf if key.hi is None else key.hi,
+                           key.lo_open)
+            for section, keys in MODEL_SECTIONS.items() for key in keys if key.plausible is not None]
+
+
+RANGES_TABLE_HEADER = ("| parameter | unit | plausible (else a warning) | accepted (else refused) | meaning |\n"
+                       "|---|---|---|---|---|")
+
+
+def plausible_ranges_markdown() -> str:
+    """Return :func:`plausible_ranges` as the Markdown table of ``docs/subject-ranges.md``."""
+    keys = {(section, key.name): key for section, keys in MODEL_SECTIONS.items() for key in keys}
+    rows = [f"| {r.section}.{r.name} | {r.unit or '-'} | [{r.lo:g}, {r.hi:g}] | "
+            f"{_range_text(keys[r.section, r.name])} | {_meaning(keys[r.section, r.name]) or '-'} |"
+            for r in plausible_ranges()]
+    return "\n".join([RANGES_TABLE_HEADER, *rows])
+
+
+def _warning(doc: Document, where: tuple, message: str) -> tuple[int, str]:
+    """Return the line of ``where`` and ``message`` as ``file:line: message`` (the format of the file's errors)."""
+    line = doc.line(where)
+    return line, str(doc.error_type(doc.path, line, message))
+
+
+def _meaning(key: Key) -> str:
+    """What a parameter is: its help without the unit (empty when the help is the unit alone)."""
+    unit = PARAM_UNITS.get(key.name, "")
+    text = key.help
+    for tail in ((f" in {unit}", f", {unit}") if unit else (", dimensionless", ", 0..1")):
+        text = text.removesuffix(tail)
+    return "" if text == unit else text
+
+
+def _implausible(doc: Document, section: str, given: dict, checked: dict) -> list[tuple[int, str]]:
+    """Return a warning (line, text) for each value the file gives in ``section`` outside its plausible range."""
+    out = []
+    for key in MODEL_SECTIONS[section]:
+        value = checked[key.name]
+        if key.name not in given or key.plausible is None or key.plausible[0] <= value <= key.plausible[1]:
+            continue
+        where = (section, key.name)
+        unit = PARAM_UNITS.get(key.name, "")
+        u = f" {unit}" if unit else ""
+        meaning = _meaning(key)
+        out.append(_warning(doc, where, f"{format_path(where)} = {value:g}{u} is outside the plausible range "
+                                        f"[{key.plausible[0]:g}, {key.plausible[1]:g}]{u}"
+                                        + (f" ({meaning})" if meaning else "") + "; check the file"))
+    return out
+
+
 def _subject_from_document(doc: Document, require_model: bool) -> Subject:
     top = check_mapping(doc, (), doc.data, TOP_KEYS)
-    knee = act = fat = None
-    if top["knee"] is not None:
-        knee = KneeParams(**check_mapping(doc, ("knee",), top["knee"], KNEE_KEYS))
-    if top["activation"] is not None:
-        act = check_mapping(doc, ("activation",), top["activation"], ACTIVATION_KEYS)["Ta"]
-    if top["fatigue"] is not None:
-        f = check_mapping(doc, ("fatigue",), top["fatigue"], FATIGUE_KEYS)
-        fat = FatigueParams(**f)
-    stim = Stimulation(**check_mapping(doc, ("stimulation",), top["stimulation"] or {}, STIMULATION_KEYS))
+    given = {section: top[section] for section in MODEL_SECTIONS if top[section] is not None}
+    given.setdefault("stimulation", {})          # its pulse train and current limit have defaults
+    checked = {section: check_mapping(doc, (section,), value, MODEL_SECTIONS[section])
+               for section, value in given.items()}
+    warnings = [w for section in checked for w in _implausible(doc, section, given[section], checked[section])]
+    knee = KneeParams(**checked["knee"]) if "knee" in checked else None
+    act = checked["activation"]["Ta"] if "activation" in checked else None
+    fat = FatigueParams(**checked["fatigue"]) if "fatigue" in checked else None
+    stim = Stimulation(**checked["stimulation"])
     if stim.threshold_mA is not None and stim.saturation_mA is not None and stim.saturation_mA <= stim.threshold_mA:
         doc.fail(("stimulation", "saturation_mA"),
                  f"stimulation.saturation_mA = {stim.saturation_mA:g} must be above threshold_mA = {stim.threshold_mA:g}")
-    if stim.saturation_mA is not None and stim.saturation_mA > stim.max_mA:
-        doc.fail(("stimulation", "saturation_mA"),
-                 f"stimulation.saturation_mA = {stim.saturation_mA:g} is above max_mA = {stim.max_mA:g}")
+    if stim.saturation_mA is not None and stim.max_mA < stim.saturation_mA:
+        # Lowering a person's limit is a safety edit: never refused, but what it costs is said.
+        if stim.threshold_mA is None:
+            cost = "the strongest contractions can't be reached"
+        elif stim.max_mA <= stim.threshold_mA:
+            cost = f"it is not above threshold_mA = {stim.threshold_mA:g} mA, so no contraction can be reached"
+        else:
+            share = float(normalized_stimulation(stim.max_mA, stim.threshold_mA, stim.saturation_mA))
+            cost = f"activations above {share:.2f} (max_mA's share of the recruitment range, eq. 2.7) can't be reached"
+        where = ("stimulation", "max_mA" if "max_mA" in given["stimulation"] else "saturation_mA")
+        warnings.append(_warning(doc, where, f"stimulation.max_mA = {stim.max_mA:g} mA is below saturation_mA = "
+                                             f"{stim.saturation_mA:g} mA: {cost}"))
+    try:
+        check_id(top["id"])
+    except InputError as exc:
+        doc.fail(("id",), f"id: {exc}")
     subject = Subject(id=top["id"], knee=knee, Ta=act, stimulation=stim, fatigue=fat,
                       description=top["description"], source=top["source"],
-                      identification=top["identification"] or {}, control=top["control"] or {})
+                      identification=top["identification"] or {}, control=top["control"] or {},
+                      warnings=tuple(text for _, text in sorted(warnings, key=lambda w: w[0])))
     if require_model and not subject.is_complete:
         missing = [name for name, ok in (("knee", knee is not None), ("activation", act is not None),
                                          ("stimulation.threshold_mA", stim.threshold_mA is not None),
@@ -169,23 +323,17 @@ def subject_text(subject: Subject) -> str:
 def save_subject(subject: Subject, path: str | Path, history_dir: str | Path | None = None) -> Path:
     """Write ``subject`` to ``path`` atomically, keeping any previous version.
 
-    The previous file, if any, is copied to ``history_dir/<id>/<mtime>.yaml`` (default
-    ``<path's folder>/history``) before the new one replaces it in one step, so nothing is lost.
+    The previous file, if any, is kept first (:func:`fesrun.io.history.keep_previous`: default
+    ``<path's folder>/history/<id>/``, a unique name per version); then the new one replaces it in
+    one step (:func:`fesrun.io.atomic.write_atomic`), so a crash, a full disk or a signal leaves
+    either the old file or the new one, and nothing is lost. This writes the whole subject: to put
+    a session's fit into a person's file, use :func:`fesrun.io.subject_updates.update_subject_file`.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     text = subject_text(subject)
-    if path.exists():
-        from datetime import datetime
-        history = Path(history_dir) if history_dir else path.parent / "history"
-        stamp = datetime.fromtimestamp(path.stat().st_mtime).strftime("%Y-%m-%dT%H-%M-%S")
-        keep = history / subject.id / f"{stamp}.yaml"
-        keep.parent.mkdir(parents=True, exist_ok=True)
-        keep.write_text(path.read_text(encoding="utf-8"), encoding="utf-8")
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    with os.fdopen(fd, "w", encoding="utf-8") as f:
-        f.write(text)
-    os.replace(tmp, path)
+    keep_previous(path, subject.id, history_dir)
+    write_atomic(path, text)
     return path
 
 

@@ -18,7 +18,8 @@ PARAM_UNITS = {
     "alpha": "1/(kg m^2)", "beta": "1/s^2", "theta_eq": "rad", "phi0": "rad", "d1": "N m", "d2": "N m s/rad",
     "d3": "N m", "d4": "1/rad", "d5": "N m", "d6": "1/rad", "c0": "N m", "c1": "N m/rad", "c2": "N m/rad^2",
     "c3": "s/rad", "c4": "", "mgl": "N m", "Ta": "s", "T_f": "s", "T_r": "s", "mu_min": "",
-    "threshold_mA": "mA", "saturation_mA": "mA",
+    "threshold_mA": "mA", "saturation_mA": "mA", "threshold_rule_mA": "mA", "saturation_rule_mA": "mA",
+    "frequency_Hz": "Hz", "pulse_width_us": "us", "max_mA": "mA",
 }
 
 @dataclass(frozen=True)
@@ -40,6 +41,11 @@ class Subject:
 
     Sections not yet identified are ``None`` (a new participant's file may hold only its id and
     stimulation settings).
+
+    ``warnings`` are what the file's reader found implausible (``file:line: ...``, see
+    :func:`fesrun.io.subjects.plausible_ranges`): about the file, not the model, so they are neither
+    compared nor written back. ``dataclasses.replace`` keeps them; a subject built from new values
+    should pass ``warnings=()``.
     """
 
     id: str
@@ -51,6 +57,7 @@ class Subject:
     source: str = ""
     identification: dict = field(default_factory=dict)
     control: dict = field(default_factory=dict)
+    warnings: tuple[str, ...] = field(default=(), compare=False)
 
     @property
     def is_complete(self) -> bool:
