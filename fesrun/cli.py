@@ -481,8 +481,18 @@ def report_figures(
     check_id(subject)
     if not (results / subject).is_dir():
         raise InputError(f"no sessions of {subject!r} in {results / subject}")
-    paths = subject_figures(results, subject, out)
-    console.print(f"{len(paths)} figure files written to {escape(str(paths[0].parent)) if paths else '-'}")
+    import warnings
+    from .analysis.figures import FigureWarning
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", FigureWarning)
+        paths = subject_figures(results, subject, out)
+    problems = [str(w.message) for w in caught if issubclass(w.category, FigureWarning)]
+    if not paths:
+        raise InputError(f"no figure could be drawn from the sessions in {results / subject}"
+                         + (f": {problems[0]}" if problems else ""))
+    for problem in problems:
+        console.print(f"[yellow]warning:[/] {escape(problem)}")
+    console.print(f"{len(paths)} figure files written to {escape(str(paths[0].parent))}")
 
 
 @report_app.command("export", help=(

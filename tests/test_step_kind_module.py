@@ -117,6 +117,8 @@ def test_a_kind_defined_in_a_test_runs_through_check_run_store_refit_and_figures
     assert fitted == pytest.approx(expected, rel=1e-9)
     assert fitted > 5.0                          # 45 mA at 50 deg: the quadriceps pulls
 
+    (tmp_path / "refit").mkdir()                 # refit writes into the person's file, which must exist
+    (tmp_path / "refit" / "H1.yaml").write_text("id: H1\nstimulation: {max_mA: 80}\n")
     again = invoke("refit", path, "--subjects", tmp_path / "refit")
     assert again.exit_code == 0, again.output
     # the refit fits the recorded samples again, to the same value (the table shows 4 significant digits)

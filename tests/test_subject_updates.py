@@ -177,3 +177,16 @@ def test_four_saves_in_one_second_keep_every_earlier_version(tmp_path, p1):
     assert keep_previous(tmp_path / "none.yaml", "P1") is None
     with pytest.raises(InputError):
         keep_previous(path, "../P2")
+
+
+def test_refit_prints_what_it_changed_in_the_subject_file(tmp_path):
+    from typer.testing import CliRunner
+    from fesrun.cli import app
+    first = identify(tmp_path, seed=1)
+    edit(first.subject_path, lambda d: d["stimulation"].update(threshold_mA=31.0, max_mA=78.0))
+    result = CliRunner().invoke(app, ["refit", str(first.results_path), "--subjects", str(tmp_path / "subjects")])
+    assert result.exit_code == 0, result.output
+    assert f"Changedin{first.subject_path}" in "".join(result.output.split())      # (rich wraps long paths)
+    (row,) = [line for line in result.output.splitlines() if "stimulation.threshold_mA" in line]
+    assert "31" in row
+    assert "max_mA" not in result.output.split("Changed in")[1].split("subject file:")[0]

@@ -263,6 +263,22 @@ CASES = [
     Case("refit-damaged-calibration", refit(), r"the session's recorded settings are damaged",
          set_attr("calibration", 'json:{"nonsense": 1}')),
     Case("refit-protocol-bomb", refit(), r":\d+: ", set_attr("protocol_text", BILLION_LAUGHS)),
+    # -- damaged session files for the commands that read them -------------------------------------
+    Case("stats-truncated-session", lambda lab: ["report", "stats", "--compare", "fc,pd", "--metric", "rms_deg",
+                                                 "--results", "results"], r"unknown condition 'fc'", truncated_session),
+    Case("figures-truncated-session", lambda lab: ["report", "figures", "P1", "--results", "results"],
+         r"no figure could be drawn from the sessions in results/P1: .*not readable", truncated_session),
+    Case("export-truncated-session", lambda lab: ["report", "export", "P1", "--results", "results"],
+         r"_identify\.h5: not a readable fesrun session file", truncated_session),
+    Case("export-garbage-session", lambda lab: ["report", "export", "P1", "--results", "results", "--format", "csv"],
+         r"_identify\.h5: not a readable fesrun session file", garbage_session),
+    Case("controller-show-truncated-subject", lambda lab: ["controller", "show", "pd", "P1"], r"subjects/P1\.yaml:\d+: ",
+         subject_text(lambda t: t[: len(t) // 3])),
+    Case("protocol-check-subject-truncated", lambda lab: ["protocol", "check", "protocols/tiny.yaml", "--subject",
+                                                          "subjects/P1.yaml"], r"subjects/P1\.yaml:\d+: knee\.d5 is missing",
+         subject_text(lambda t: t[: t.index("  d5:")])),
+    Case("rig-truncated", identify("--rig", "rig.yaml"), r"rig\.yaml:2: ",
+         lambda lab: write(lab / "rig.yaml", "kind: sim\nceiling_mA:") and None),
     Case("refit-no-subject-file", refit(), r"subjects/P1\.yaml: no subject file to write into",
          lambda lab: (lab / "subjects" / "P1.yaml").unlink()),
     Case("refit-subject-file-invalid", refit(), r"subjects/P1\.yaml:\d+: .* the subject file is not valid now",
@@ -363,3 +379,28 @@ def test_an_unwritable_folder_is_found_before_anything_runs(lab, stimulation, co
         assert not lost_or_changed(before, checksums(lab))
     finally:
         undo_read_only(target)
+
+
+def test_a_real_bug_still_shows_its_traceback_and_asks_to_be_reported(lab, monkeypatch):
+    import fesrun.experiments.identify as identify_module
+
+    def broken(*args, **kwargs):
+        return 1 / 0
+    monkeypatch.setattr(identify_module, "check_protocol", broken)
+    result = CliRunner().invoke(app, ["protocol", "check", "protocols/tiny.yaml"])
+    assert result.exit_code == 1
+    assert "Traceback" in result.output and "ZeroDivisionError" in result.output
+    assert "error: this is a bug in fesrun" in result.output and "please report it" in result.output
+
+
+def test_an_os_error_outside_a_run_is_a_message_not_a_traceback(lab, monkeypatch):
+    """A folder that can't take the figures (a file system error, not a bug): exit 2 and one line."""
+    import fesrun.analysis.figures as figures
+
+    def refused(path, data, exclusive=False):
+        raise PermissionError(13, "Permission denied", str(path))
+    monkeypatch.setattr(figures, "write_atomic", refused)
+    result = CliRunner().invoke(app, ["report", "figures", "P1", "--results", "results"])
+    assert result.exit_code == 2, result.output
+    assert "Traceback" not in result.output
+    assert re.match(r"error: results/P1/figures/.*\.png: Permission denied", result.output), result.output
