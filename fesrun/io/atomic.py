@@ -24,6 +24,30 @@ def _fsync_folder(folder: Path) -> None:
         os.close(fd)
 
 
+def _link_exclusive(tmp: str, path: Path, raw: bytes) -> None:
+    """Give the written ``tmp`` the name ``path`` unless that exists (:class:`FileExistsError`).
+
+    A hard link does it in one step; where the file system has none (FAT, some network shares),
+    the name is created exclusively and written -- not in one step, but never over another file.
+    """
+    try:
+        os.link(tmp, path)
+        return
+    except FileExistsError:
+        raise
+    except OSError:
+        pass
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(raw)
+            f.flush()
+            os.fsync(f.fileno())
+    except BaseException:
+        os.unlink(path)
+        raise
+
+
 def write_atomic(path: str | Path, data: str | bytes, exclusive: bool = False) -> Path:
     """Write ``data`` (text as UTF-8) to ``path`` in one step.
 
@@ -46,7 +70,7 @@ def write_atomic(path: str | Path, data: str | bytes, exclusive: bool = False) -
             f.flush()
             os.fsync(f.fileno())
         if exclusive:
-            os.link(tmp, path)                  # fails if path exists: never replaces another file
+            _link_exclusive(tmp, path, raw)
             os.unlink(tmp)
         else:
             os.replace(tmp, path)

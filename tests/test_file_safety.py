@@ -1,0 +1,93 @@
+"""The file layer's guarantees one by one: ids, paths inside their folder, atomic writes, the subject lock."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+import fesrun.io.atomic as atomic
+from fesrun.errors import InputError
+from fesrun.io.locks import SubjectBusy, lock_subject
+from fesrun.io.names import check_id, inside
+
+
+@pytest.mark.parametrize("name", ["P1", "S07", "sci-2.left_leg", "A" * 64, "0"])
+def test_usable_ids_pass(name):
+    assert check_id(name) == name
+
+
+@pytest.mark.parametrize("name", ["", "P1\n", "\nP1", "P1 ", "../P1", "P1/x", "/P1", ".P1", "-P1", "..", "A" * 65,
+                                  "P\u00fc1", "P1\x00", 7, None])
+def test_unusable_ids_are_refused(name):
+    with pytest.raises(InputError, match="must start with a letter or digit"):
+        check_id(name)
+
+
+def test_a_path_that_would_leave_its_folder_is_refused(tmp_path):
+    assert inside(tmp_path, "a", "b.yaml") == tmp_path / "a" / "b.yaml"
+    for parts in (("..", "x"), ("/etc/passwd",), ("a/../../x",)):
+        with pytest.raises(InputError, match="would be outside"):
+            inside(tmp_path, *parts)
+    (tmp_path / "link").symlink_to("/tmp")
+    with pytest.raises(InputError, match="would be outside"):
+        inside(tmp_path, "link", "x.yaml")
+
+
+def test_an_atomic_write_replaces_whole_or_leaves_the_old_file(tmp_path, monkeypatch):
+    path = tmp_path / "s.yaml"
+    atomic.write_atomic(path, "old")
+    atomic.write_atomic(path, "new")
+    assert path.read_text() == "new"
+
+    def fails(src, dst):
+        raise OSError(28, "No space left on device")
+    monkeypatch.setattr(atomic.os, "replace", fails)
+    with pytest.raises(OSError, match="No space left"):
+        atomic.write_atomic(path, "newer")
+    assert path.read_text() == "new"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.yaml"]      # no temporary file left
+
+
+def test_an_exclusive_write_never_replaces_a_file_even_without_hard_links(tmp_path, monkeypatch):
+    atomic.write_atomic(tmp_path / "a", "one", exclusive=True)
+    with pytest.raises(FileExistsError):
+        atomic.write_atomic(tmp_path / "a", "two", exclusive=True)
+
+    def no_links(src, dst):
+        raise PermissionError(1, "Operation not permitted")
+    monkeypatch.setattr(atomic.os, "link", no_links)
+    atomic.write_atomic(tmp_path / "b", "three", exclusive=True)
+    with pytest.raises(FileExistsError):
+        atomic.write_atomic(tmp_path / "b", "four", exclusive=True)
+    assert (tmp_path / "a").read_text() == "one" and (tmp_path / "b").read_text() == "three"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a", "b"]
+
+
+HOLD = textwrap.dedent("""
+    import sys, time
+    from fesrun.io.locks import lock_subject
+    lock_subject(sys.argv[1], "P1")
+    print("held", flush=True)
+    time.sleep(60)
+""")
+
+
+def test_the_lock_keeps_other_processes_out_is_reentrant_here_and_goes_with_its_holder(tmp_path):
+    with lock_subject(tmp_path, "P1"):
+        with lock_subject(tmp_path, "P1"):              # the same process: re-entrant
+            pass
+    holder = subprocess.Popen([sys.executable, "-c", HOLD, str(tmp_path)], stdout=subprocess.PIPE, text=True,
+                              env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        with pytest.raises(SubjectBusy, match=rf"subject P1 is in use by `.*` \(pid {holder.pid} on .*, since "):
+            lock_subject(tmp_path, "P1")
+        lock_subject(tmp_path, "P2").release()          # another subject is free
+    finally:
+        holder.kill()
+        holder.wait()
+    lock_subject(tmp_path, "P1").release()              # the kernel released it with the process
