@@ -338,7 +338,7 @@ def test_identify_bad_existing_subject_file(dirs):
 
 def test_identify_subject_file_of_someone_else(dirs):
     _, subjects, nothing_written = dirs
-    path = write(subjects / "P1.yaml", "id: P2\n")
+    path = write(subjects / "P1.yaml", "id: P2\nstimulation: {max_mA: 70}\n")
     assert_input_error(identify("P1", dirs), contains=f"{path}: its id is 'P2', not 'P1'")
     nothing_written(["P1.yaml"])
 

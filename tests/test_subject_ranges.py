@@ -201,14 +201,14 @@ def test_max_mA_at_or_below_threshold_says_no_contraction_can_be_reached():
     assert warning.endswith("no contraction can be reached")
 
 
-def test_a_default_max_mA_below_saturation_warns_at_the_saturation_line():
+def test_a_subject_file_without_the_persons_current_limit_is_refused():
+    """max_mA is the person's to state: no default of fesrun's stands in for it."""
     d = base()
     del d["stimulation"]["max_mA"]
-    d["stimulation"]["saturation_mA"] = 90.0
     text = yaml.safe_dump(d, sort_keys=False)
-    line = next(i for i, s in enumerate(text.splitlines(), 1) if s.startswith("  saturation_mA:"))
-    (warning,) = load_subject(PATH, text=text).warnings
-    assert warning.startswith(f"{PATH}:{line}: stimulation.max_mA = 80 mA is below saturation_mA = 90 mA")
+    line = next(i for i, s in enumerate(text.splitlines(), 1) if s.startswith("stimulation:"))
+    with pytest.raises(SubjectFileError, match=rf"^{PATH}:{line}: stimulation\.max_mA is missing"):
+        load_subject(PATH, text=text)
 
 
 # -- warnings belong to the file, not the model ----------------------------------------------------

@@ -130,7 +130,8 @@ STIMULATION_KEYS = [
     Key("saturation_rule_mA", "number", lo=0.0, hi=130.0, plausible=_SATURATION_PLAUSIBLE_mA,
         help="saturation by the source's 1 % rule, mA"),
     *PULSE_KEYS,
-    Key("max_mA", "number", default=80.0, lo=0.0, lo_open=True, hi=130.0,
+    # Required: a person's limit is theirs to state, never a default of fesrun's (README: Safety).
+    Key("max_mA", "number", required=True, lo=0.0, lo_open=True, hi=130.0,
         plausible=(_THRESHOLD_PLAUSIBLE_mA[0], _SATURATION_PLAUSIBLE_mA[1]),
         help="highest current this participant may receive, mA"),
 ]
@@ -222,7 +223,7 @@ def _implausible(doc: Document, section: str, given: dict, checked: dict) -> lis
 def _subject_from_document(doc: Document, require_model: bool) -> Subject:
     top = check_mapping(doc, (), doc.data, TOP_KEYS)
     given = {section: top[section] for section in MODEL_SECTIONS if top[section] is not None}
-    given.setdefault("stimulation", {})          # its pulse train and current limit have defaults
+    given.setdefault("stimulation", {})          # its pulse train has defaults; max_mA is required
     checked = {section: check_mapping(doc, (section,), value, MODEL_SECTIONS[section])
                for section, value in given.items()}
     warnings = [w for section in checked for w in _implausible(doc, section, given[section], checked[section])]
@@ -242,7 +243,7 @@ def _subject_from_document(doc: Document, require_model: bool) -> Subject:
         else:
             share = float(normalized_stimulation(stim.max_mA, stim.threshold_mA, stim.saturation_mA))
             cost = f"activations above {share:.2f} (max_mA's share of the recruitment range, eq. 2.7) can't be reached"
-        where = ("stimulation", "max_mA" if "max_mA" in given["stimulation"] else "saturation_mA")
+        where = ("stimulation", "max_mA")
         warnings.append(_warning(doc, where, f"stimulation.max_mA = {stim.max_mA:g} mA is below saturation_mA = "
                                              f"{stim.saturation_mA:g} mA: {cost}"))
     try:
