@@ -154,9 +154,14 @@ def _identify(subject: str, protocol: Path | None, plant: Path | None, seed, rea
     "Run the identification protocol and fit every model parameter.\n\n"
     "Runs each step (threshold/saturation ramp, push/pull holds, isometric contractions, pendulum drops, "
     "sinusoidal stimulation, fatigue protocol), streams every sample to RESULTS/SUBJECT/<time>_identify.h5, "
-    "fits each parameter group, prints the fitted values with their fit RMS, and writes SUBJECTS/SUBJECT.yaml "
-    "(an earlier version is kept under SUBJECTS/history/). Ctrl-C stops stimulation at once and keeps the data.\n\n"
-    "Exit codes: 0 done, 1 the run stopped (data kept), 2 bad input (nothing stimulated)."))
+    "fits each parameter group, prints the fitted values with their fit RMS, and writes them into "
+    "SUBJECTS/SUBJECT.yaml: only the fitted physiology changes, merged with the file as it is when the session "
+    "ends (the person's max_mA, tuned gains and notes stay; a value edited meanwhile that the session fitted too "
+    "is refused, exit 2, and the fit kept in the session file); an earlier version is kept under "
+    "SUBJECTS/history/. One command at a time per subject (a second is refused). Ctrl-C stops stimulation at once "
+    "and keeps the data.\n\n"
+    "Exit codes: 0 done, 1 the run stopped (data kept), 2 bad input (nothing stimulated) or a subject file that "
+    "changed in a way that can't be merged."))
 def identify(
     subject: Annotated[str, typer.Argument(help="Subject id, e.g. P1. Its fitted parameters go to "
                                                "SUBJECTS/<SUBJECT>.yaml.")],
