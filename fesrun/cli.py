@@ -129,7 +129,13 @@ def _report_identify(outcome, compare_with_plant: bool = False) -> None:
     _print_clamp_counts(outcome.clamp_counts)
     if compare_with_plant:
         console.print(comparison_table(compare(outcome.subject, outcome.plant)))
-    console.print(changes_table(outcome.changes, outcome.subject_path))
+    changes, path = outcome.changes, escape(str(outcome.subject_path))
+    if not changes:
+        console.print(f"{path}: no value changed")
+    elif all(change.before is None for change in changes):
+        console.print(f"{path}: {len(changes)} fitted values written into a new subject file")
+    else:
+        console.print(changes_table(changes, outcome.subject_path))
     for warning in outcome.warnings:
         console.print(f"[yellow]warning:[/] {escape(warning)}")
     console.print(f"subject file: [bold]{escape(str(outcome.subject_path))}[/]")

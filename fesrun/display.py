@@ -68,8 +68,7 @@ def comparison_table(c: Comparison) -> Table:
 
 def changes_table(changes: list, path) -> Table:
     """Return what a write changed in a subject file (``Change(where, before, after)`` rows; fitted values only)."""
-    title = f"Changed in {path}" if changes else f"{path}: no value changed"
-    table = Table(title=title, title_justify="left")
+    table = Table(title=f"Changed in {path}", title_justify="left")
     for name, justify in (("value", "left"), ("before", "right"), ("after", "right")):
         table.add_column(name, justify=justify)
 
