@@ -329,6 +329,29 @@ def test_ctrl_c_in_the_loop_becomes_run_aborted(dirs, trace):
     assert not (subjects / "P1.yaml").exists()
 
 
+def test_a_second_ctrl_c_during_the_stop_does_not_cut_it_short(dirs, trace, monkeypatch):
+    """Ctrl-C pressed again (or SIGTERM) while stimulation is being stopped: the stop completes."""
+    import os
+    import signal
+    from fesrun.rig.sim import SimStimulator
+    _, results, _ = dirs
+    stop, completed = SimStimulator.stop, []
+
+    def interrupted_stop(self):
+        os.kill(os.getpid(), signal.SIGINT)         # the handler runs at once, inside the stop
+        os.kill(os.getpid(), signal.SIGTERM)
+        stop(self)
+        completed.append(True)
+    monkeypatch.setattr(SimStimulator, "stop", interrupted_stop)
+    trace.inject("read", N1 // 2, KeyboardInterrupt())
+    with pytest.raises(RunAborted, match="^stopped by Ctrl-C; stimulation is off"):
+        run(prepare(dirs))
+    assert completed, "the device's stop was cut short"
+    assert not trace.rig.stimulator._device.running
+    (path,) = session_files(results)
+    assert open_session(path).attrs["status"] == "aborted"
+
+
 def test_sigterm_in_the_loop_becomes_run_aborted_and_the_handler_is_restored(dirs, trace, monkeypatch):
     _, results, _ = dirs
     before = signal.getsignal(signal.SIGTERM)

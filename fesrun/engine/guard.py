@@ -35,6 +35,25 @@ def sigterm_as_interrupt() -> Iterator[None]:
         signal.signal(signal.SIGINT, previous_int)
 
 
+@contextmanager
+def held_signals() -> Iterator[None]:
+    """Let no Ctrl-C or SIGTERM interrupt the block (stopping the actuators, closing the file).
+
+    A second Ctrl-C pressed while stimulation is being stopped must not cut the stop short (on a
+    serial device, half a command); signals that arrive in the block are dropped -- the run is
+    already stopping.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = {sig: signal.signal(sig, lambda signum, frame: None) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
 def stop_reason(exc: BaseException) -> str:
     """Return why a run stopped, for the session file and the message."""
     if isinstance(exc, KeyboardInterrupt):
@@ -69,11 +88,13 @@ def guarded_run(rig: Rig, store: SessionStore) -> Iterator[None]:
         with sigterm_as_interrupt():
             yield
     except BaseException as exc:
-        rig.stop()                                      # first, whatever happened (stimulation before the rest)
-        reason = stop_reason(exc)
-        kept = _close_aborted(rig, store, reason)
+        with held_signals():
+            rig.stop()                                  # first, whatever happened (stimulation before the rest)
+            reason = stop_reason(exc)
+            kept = _close_aborted(rig, store, reason)
         if isinstance(exc, (KeyboardInterrupt, FesrunError, OSError)):
             raise RunAborted(f"{reason}; stimulation is off and {kept}", str(store.path)) from exc
         raise
     finally:
-        rig.close()                                     # (stimulation is already off; a real rig frees its port)
+        with held_signals():
+            rig.close()                                 # (stimulation is already off; a real rig frees its port)

@@ -29,6 +29,7 @@ from ..io.store import SessionStore
 from ..protocol.plans import StepPlan
 from ..protocol.schema import Step
 from ..rig.interfaces import Rig
+from .guard import held_signals
 from .link import ControlLink, actuator_columns
 
 ProgressFn = Callable[[Step, float, float], None]   # (step, seconds done in step, step duration s)
@@ -82,7 +83,8 @@ class Runner:
             else:
                 self._loop(step, plan, record)
         except BaseException:
-            self.rig.stop()                 # first: nothing else runs before stimulation is off
+            with held_signals():            # (a second Ctrl-C must not cut the stop short)
+                self.rig.stop()             # first: nothing else runs before stimulation is off
             self._set_disturbance(0.0)
             raise
         # Between steps nothing is stimulated, whatever the next step does first.
