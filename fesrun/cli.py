@@ -110,11 +110,11 @@ def _print_clamp_counts(counts: dict) -> None:
                           + " -- see the 'clamp' column of the results file")
 
 
-def _print_subject_warnings(*subjects) -> None:
+def _print_subject_warnings(*subjects, out: Console = console) -> None:
     """Print each subject or plant file's plausibility warnings (a value outside its documented range)."""
     for subject in subjects:
         for warning in getattr(subject, "warnings", ()) if subject is not None else ():
-            console.print(f"[yellow]warning:[/] {escape(warning)}")
+            out.print(f"[yellow]warning:[/] {escape(warning)}")
 
 
 def _report_identify(outcome, compare_with_plant: bool = False) -> None:
@@ -339,8 +339,7 @@ def _trial(controller: str, subject: str, protocol: Path | None, plant: Path | N
     out = err_console if json_out else console
     prepared = prepare_trial(controller, subject, protocol or builtin_protocol(DEFAULT_PROTOCOL), plant, seed,
                              subjects, results, rig, _parse_sets(set_), leg)
-    if not json_out:
-        _print_subject_warnings(prepared.subject, prepared.plant)
+    _print_subject_warnings(prepared.subject, prepared.plant, out=out)
     summary = summarize(prepared.protocol)
     out.print(escape(f"trial {controller} on {subject} ({prepared.subject_path}) with protocol "
                      f"{prepared.protocol.path} ({format_duration(summary.duration_s)}) on "
