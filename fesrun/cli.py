@@ -53,8 +53,11 @@ class _Commands(TyperGroup):
             _print_error(str(exc))
             raise typer.Exit(exc.exit_code) from None
         except KeyboardInterrupt as exc:
-            how = "SIGTERM" if exc.args == ("SIGTERM",) else "Ctrl-C"
-            _print_error(f"stopped by {how} (no stimulation was running)")
+            from .engine import guard
+            how = guard.interrupt_name(exc)
+            # (a run's own stop leaves as RunAborted; this one came outside a run, or cut its abort short)
+            state = "; stimulation is off" if guard.runs_started else " (no stimulation was running)"
+            _print_error(f"stopped by {how}{state}")
             raise typer.Exit(1) from None
         except BrokenPipeError:
             # stdout went away (`fesrun ... | head`): say nothing more, as other command-line tools do
@@ -222,7 +225,8 @@ def demo(
     "An earlier version is kept under SUBJECTS/history/. Use it after a fit failed or a session was stopped (its "
     "completed steps count; with none, nothing is written), or to fit old data with a newer fesrun. The session "
     "file is only read.\n\n"
-    "Exit codes: 0 done, 2 bad input (not an identification session, no complete step, no subject file...)."))
+    "Exit codes: 0 done, 1 a fit failed (nothing written), 2 bad input (not an identification session, damaged "
+    "data, no complete step, no subject file...; nothing written)."))
 def refit(
     results_file: Annotated[Path, typer.Argument(help="Session file of an identification.")],
     subjects: SubjectsDir = Path("subjects"),

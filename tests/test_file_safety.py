@@ -67,6 +67,24 @@ def test_an_exclusive_write_never_replaces_a_file_even_without_hard_links(tmp_pa
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a", "b"]
 
 
+def test_an_atomic_write_keeps_the_files_permissions_and_replaces_only_regular_files(tmp_path):
+    path = tmp_path / "s.yaml"
+    atomic.write_atomic(path, "one")
+    umask = os.umask(0)
+    os.umask(umask)
+    assert (path.stat().st_mode & 0o777) == 0o666 & ~umask          # as open() would have made it
+    path.chmod(0o640)
+    atomic.write_atomic(path, "two")
+    assert (path.stat().st_mode & 0o777) == 0o640                    # the lab's group keeps reading it
+    (tmp_path / "link").symlink_to(path)
+    os.mkfifo(tmp_path / "fifo")
+    for special in ("link", "fifo"):
+        with pytest.raises(OSError, match="exists and is not a regular file") as info:
+            atomic.write_atomic(tmp_path / special, "three")
+        assert info.value.filename == str(tmp_path / special)
+    assert path.read_text() == "two" and (tmp_path / "link").is_symlink()
+
+
 HOLD = textwrap.dedent("""
     import sys, time
     from fesrun.io.locks import lock_subject

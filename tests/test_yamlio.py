@@ -610,6 +610,22 @@ def test_integers_out_of_range(digits, shown):
         doc(f"a: 1\nb: {digits}\n")
 
 
+@pytest.mark.parametrize("text, message", [
+    ("040", "040 would be read as an octal number; write it without the leading 0"),
+    ("-012", "-012 would be read as an octal number"),
+    ("1:30", "1:30 would be read as a base-60 number; write the number you mean"),
+    ("1:30.5", "1:30.5 would be read as a base-60 number"),
+    ("1e-400", "1e-400 is too small a number: it would be read as 0"),
+])
+def test_yaml_1_1_numbers_that_would_be_misread_are_refused(text, message):
+    """A current limit of 040 mA read as 32, a gain of 1:30 read as 90: refused in files and on the command line."""
+    with raises_at(2, rf"^some/file\.yaml:2: {re.escape(message)}"):
+        doc(f"a: 1\nb: {text}\n")
+    with pytest.raises(ValueError, match=re.escape(message)):
+        yamlio.parse_scalar(text)
+    assert doc(f"a: '{text}'\n").data == {"a": text}          # quoted, it is text as written
+
+
 def test_integers_at_the_limit_are_read():
     d = doc(f"a: {2**63}\nb: {-2**63}\nc: 0b{'1' * 63}\n").data
     assert d == {"a": 2**63, "b": -2**63, "c": 2**63 - 1}

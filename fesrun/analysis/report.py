@@ -77,15 +77,15 @@ def collect_sessions(results_dir: str | Path) -> tuple[list[MetricRow], list[str
             with h5py.File(path, "r") as f:
                 attrs = {name: decode_attr(f.attrs[name]) for name in
                          ("subject_id", "status", "controller", "protocol_name", "metrics", "leg") if name in f.attrs}
-        except OSError as exc:
-            notes.append(f"{path}: not readable ({exc}); left out")
-            continue
-        if attrs.get("status") != "complete" or "metrics" not in attrs:
-            notes.append(f"{path}: status {attrs.get('status')!r}; left out")
-            continue
-        rows.append(MetricRow(str(attrs["subject_id"]), str(attrs.get("leg", "")), str(attrs["controller"]),
-                              _flatten(attrs["metrics"].get("summary", {})), str(path),
-                              str(attrs.get("protocol_name", ""))))
+            status = attrs.get("status")
+            if not isinstance(status, str) or status != "complete" or "metrics" not in attrs:
+                notes.append(f"{path}: status {status!r}; left out")
+                continue
+            rows.append(MetricRow(str(attrs["subject_id"]), str(attrs.get("leg", "")), str(attrs["controller"]),
+                                  _flatten(attrs["metrics"].get("summary", {})), str(path),
+                                  str(attrs.get("protocol_name", ""))))
+        except (OSError, ValueError, TypeError, KeyError, AttributeError, RecursionError) as exc:
+            notes.append(f"{path}: not readable or damaged ({type(exc).__name__}: {exc}); left out")
     return rows, notes
 
 
@@ -285,10 +285,20 @@ def markdown(table: PairedTable, result) -> str:
     return "\n".join(lines)
 
 
+STATS_CSV_HEADER = (b"subject,leg,", b",difference,trials")   # how the first line of write_csv's tables begins, ends
+
+
 def write_csv(table: PairedTable, path: str | Path) -> Path:
-    """Write the table (units, mean and SD rows) as CSV."""
+    """Write the table (units, mean and SD rows) as CSV; an existing file is replaced only if it is such a table."""
     path = Path(path)
     a, b = table.conditions
+    if path.is_file() and not path.is_symlink():
+        with path.open("rb") as f:
+            first = f.readline(4096).rstrip(b"\r\n")
+        if not (first.startswith(STATS_CSV_HEADER[0]) and first.endswith(STATS_CSV_HEADER[1])):
+            # never over a subject file, a session file, an input table...
+            raise InputError(f"--csv {path} exists and is not a table `fesrun report stats` wrote; give a new "
+                             f"file name (or remove that file first)")
     text = io.StringIO(newline="")
     writer = csv.writer(text)
     writer.writerow(["subject", "leg", f"{a}_{table.metric}", f"{b}_{table.metric}", "difference", "trials"])

@@ -12,9 +12,22 @@ from ..io.store import SessionStore
 from ..rig.interfaces import Rig
 
 
+# Signals that end a process by default and that a person or the system sends to stop one: SIGTERM
+# (kill, a scheduler), SIGHUP (the terminal closed, an SSH link dropped), SIGQUIT (Ctrl-\\). Each is
+# Ctrl-C for a run, so each stops stimulation first; SIGKILL can't be caught (the session file is then
+# marked aborted by the next run).
+STOP_SIGNALS = tuple(getattr(signal, name) for name in ("SIGTERM", "SIGHUP", "SIGQUIT") if hasattr(signal, name))
+# True once this process has started a guarded run (for the message of a Ctrl-C that ends the command).
+runs_started = 0
+
+
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt(signal.Signals(signum).name)
+
+
 @contextmanager
 def sigterm_as_interrupt() -> Iterator[None]:
-    """Make SIGTERM and SIGINT raise KeyboardInterrupt in the block, so either stops stimulation first.
+    """Make SIGINT and :data:`STOP_SIGNALS` raise KeyboardInterrupt in the block, so any of them stops stimulation first.
 
     SIGINT gets Python's own handler even where the process started with it ignored (a shell does
     that to background jobs): a run that stimulates must always answer Ctrl-C.
@@ -22,17 +35,13 @@ def sigterm_as_interrupt() -> Iterator[None]:
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-
-    def on_sigterm(signum, frame):
-        raise KeyboardInterrupt("SIGTERM")
-
-    previous_term = signal.signal(signal.SIGTERM, on_sigterm)
-    previous_int = signal.signal(signal.SIGINT, signal.default_int_handler)
+    previous = {sig: signal.signal(sig, _interrupt) for sig in STOP_SIGNALS}
+    previous[signal.SIGINT] = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, previous_term)
-        signal.signal(signal.SIGINT, previous_int)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 @contextmanager
@@ -46,7 +55,7 @@ def held_signals() -> Iterator[None]:
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    previous = {sig: signal.signal(sig, lambda signum, frame: None) for sig in (signal.SIGINT, signal.SIGTERM)}
+    previous = {sig: signal.signal(sig, lambda signum, frame: None) for sig in (signal.SIGINT, *STOP_SIGNALS)}
     try:
         yield
     finally:
@@ -54,10 +63,16 @@ def held_signals() -> Iterator[None]:
             signal.signal(sig, handler)
 
 
+def interrupt_name(exc: KeyboardInterrupt) -> str:
+    """``Ctrl-C``, or the stop signal's name (``SIGTERM``...) that raised ``exc``."""
+    name = exc.args[0] if exc.args and isinstance(exc.args[0], str) else ""
+    return name if name.startswith("SIG") else "Ctrl-C"
+
+
 def stop_reason(exc: BaseException) -> str:
     """Return why a run stopped, for the session file and the message."""
     if isinstance(exc, KeyboardInterrupt):
-        return "stopped by SIGTERM" if exc.args == ("SIGTERM",) else "stopped by Ctrl-C"
+        return f"stopped by {interrupt_name(exc)}"
     if isinstance(exc, FesrunError):
         return str(exc)                         # fesrun's own errors say what happened
     return f"{type(exc).__name__}: {exc}"
@@ -84,6 +99,8 @@ def guarded_run(rig: Rig, store: SessionStore) -> Iterator[None]:
     fesrun's own errors and the file system's (a full disk, a folder that went away) leave as
     :class:`RunAborted` (exit code 1: something may have been stimulated). The rig is closed in every case.
     """
+    global runs_started
+    runs_started += 1
     try:
         with sigterm_as_interrupt():
             yield
@@ -92,9 +109,12 @@ def guarded_run(rig: Rig, store: SessionStore) -> Iterator[None]:
             rig.stop()                                  # first, whatever happened (stimulation before the rest)
             reason = stop_reason(exc)
             kept = _close_aborted(rig, store, reason)
-        if isinstance(exc, (KeyboardInterrupt, FesrunError, OSError)):
-            raise RunAborted(f"{reason}; stimulation is off and {kept}", str(store.path)) from exc
-        raise
+            if isinstance(exc, (KeyboardInterrupt, FesrunError, OSError)):
+                raise RunAborted(f"{reason}; stimulation is off and {kept}", str(store.path)) from exc
+            raise
     finally:
         with held_signals():
-            rig.close()                                 # (stimulation is already off; a real rig frees its port)
+            try:
+                rig.stop()                              # (again: a second Ctrl-C may have cut the first one off)
+            finally:
+                rig.close()                             # (a real rig frees its port)

@@ -14,6 +14,8 @@ from pathlib import Path
 
 from ..engine.link import missing_actuators
 from ..errors import InputError
+from ..io.history import HISTORY_FOLDER
+from ..io.names import inside
 from ..io.rigs import load_rig_description
 from ..io.store import expected_bytes, room_bytes
 from ..io.subjects import find_virtual_subject, load_subject
@@ -46,6 +48,33 @@ def check_folders(folders: dict) -> None:
         except OSError as exc:
             raise InputError(f"{option} {folder} is not writable ({existing}: {exc.strerror or exc}); give a "
                              f"folder this user can write") from None
+
+
+def check_subject_writable(subjects_dir: Path, subject_id: str) -> Path:
+    """Return the subject file's path once it is sure it can be written after the session; else InputError.
+
+    Checked before anything is stimulated: the file (if there) is a regular file this process can
+    write, and its history folder (``SUBJECTS/history/<id>``) is a folder inside ``subjects_dir`` that
+    can take the version it replaces.
+    """
+    path = inside(subjects_dir, f"{subject_id}.yaml")
+    if path.is_symlink() or (path.exists() and not path.is_file()):
+        raise InputError(f"{path} is not a regular file (a link or a folder); fesrun writes subject files "
+                         f"itself -- put the file there")
+    if path.exists():
+        try:
+            with path.open("ab"):
+                pass
+        except OSError as exc:
+            raise InputError(f"{path} can't be written ({exc.strerror or exc}); its session's fit could not be "
+                             f"kept in it") from None
+    history = inside(subjects_dir, HISTORY_FOLDER, subject_id)
+    for folder in (history.parent, history):
+        if folder.is_symlink() or (folder.exists() and not folder.is_dir()):
+            raise InputError(f"{folder} must be a folder (not a file or a link): the earlier versions of "
+                             f"{path.name} are kept there")
+    check_folders({"the history folder": history})
+    return path
 
 
 def check_room(option: str, folder: Path, protocol: Protocol) -> None:

@@ -22,7 +22,7 @@ from ..io.records import StepRecord
 from ..io.store import SessionStore, open_session
 from ..io.locks import SubjectLock, lock_subject
 from ..io.names import check_id, inside
-from ..io.subject_updates import Change, SubjectUpdate, update_subject_file
+from ..io.subject_updates import Change, SubjectConflict, SubjectUpdate, update_subject_file
 from ..io.subjects import load_subject, subject_text
 from ..models.subject import Stimulation, Subject
 from ..protocol.plans import ProtocolSummary, StepPlan, compile_step, summarize
@@ -31,7 +31,8 @@ from ..protocol.schema import Protocol, Step, builtin_protocol, load_protocol
 from ..rig.interfaces import Calibration, Rig
 from ..rig.kinds import RigInputs
 from ..rig.safety import StimulationLimits
-from .common import PreparedRig, check_folders, check_room, check_seed, prepare_rig, run_limits
+from .common import (PreparedRig, check_folders, check_room, check_seed, check_subject_writable, prepare_rig,
+                     run_limits)
 
 
 @dataclass
@@ -126,7 +127,8 @@ def prepare_identify(subject_id: str, protocol_path: str | Path | None = None, p
 
 def _prepare_locked(subject_id: str, protocol_path, plant_path, seed: int, subjects_dir: Path, results_dir: Path,
                     rig_path, lock: SubjectLock) -> PreparedIdentify:
-    subject_file = inside(subjects_dir, f"{subject_id}.yaml")
+    subject_file = check_subject_writable(subjects_dir, subject_id)
+    inside(results_dir, subject_id)                 # (results/<id> may not lead elsewhere either)
     existing = load_subject(subject_file, require_model=False) if subject_file.is_file() else None
     if existing is not None and existing.id != subject_id:
         raise InputError(f"{subject_file}: its id is {existing.id!r}, not {subject_id!r}")
@@ -173,6 +175,11 @@ def _identified_subject(ident: Identification, subject_id: str, base: Subject | 
                           pulse_width_us=protocol.stimulation["pulse_width_us"])
     subject = ident.subject(subject_id, stimulation, _provenance(results_path, protocol, ident.fits))
     return replace(subject, control=base.control if base is not None else {})
+
+
+# What a damaged or crafted session file makes the readers and fits raise.
+DAMAGED_DATA = (ValueError, TypeError, IndexError, KeyError, AttributeError, ZeroDivisionError, ArithmeticError,
+                RecursionError)
 
 
 def _session_subject(path: Path, attrs: dict, subject_id: str | None) -> str:
@@ -241,26 +248,38 @@ def refit_session(results_path: str | Path, subjects_dir: str | Path = "subjects
         raise InputError(f"{path}: no such session file")
     session, protocol, base, calibration = _read_identify_session(path)
     subject_id = _session_subject(path, session.attrs, subject_id)
+    try:
+        plant = load_subject(f"{path}:plant", text=str(session.attrs["plant"])) if session.attrs.get("plant") else None
+    except InputError as exc:
+        raise InputError(f"{exc} -- the session's record of its virtual participant is damaged; nothing was "
+                         f"written") from None
     subjects_dir = Path(subjects_dir)
     check_folders({"--subjects": subjects_dir})
     with lock_subject(subjects_dir, subject_id):
+        subject_file = check_subject_writable(subjects_dir, subject_id)
         ident = Identification(base=base)
         complete = [step for step in session.steps.values() if step.attrs.get("status") == "complete"]
         if not complete:
             raise InputError(f"{path}: no complete step to fit (the session stopped in its first step); nothing "
                              f"was written")
-        for step in complete:                   # a step cut short by the stop: its fit would mislead
-            kind = STEP_KINDS.get(step.attrs.get("kind"))
-            ident.add_step(StepSamples.from_columns(step.group, step.attrs, step.columns, calibration),
-                           kind.fit if kind is not None else None)
-        ident.refine()
+        try:
+            for step in complete:               # a step cut short by the stop: its fit would mislead
+                kind = STEP_KINDS.get(step.attrs.get("kind")) if isinstance(step.attrs.get("kind"), str) else None
+                ident.add_step(StepSamples.from_columns(step.group, step.attrs, step.columns, calibration),
+                               kind.fit if kind is not None else None)
+            ident.refine()
+        except InputError:
+            raise
+        except DAMAGED_DATA as exc:
+            # The recorded data are the input here: values no rig records (NaN forces, a column cut
+            # short, settings of the wrong type) can't be fitted. fesrun's own FitError passes.
+            raise InputError(f"{path}: its recorded data can't be fitted ({type(exc).__name__}: {exc}); nothing "
+                             f"was written (if the file is intact, please report this as a bug)") from None
         if not ident.fits:
             raise InputError(f"{path}: its complete steps ({', '.join(s.group for s in complete)}) fit no parameter; "
                              f"nothing was written")
         fitted = _identified_subject(ident, subject_id, base, protocol, path)
-        update = update_subject_file(inside(subjects_dir, f"{subject_id}.yaml"), fitted, base, path,
-                                     refuse_conflicts=False)
-    plant = load_subject(f"{path}:plant", text=str(session.attrs["plant"])) if session.attrs.get("plant") else None
+        update = update_subject_file(subject_file, fitted, base, path, refuse_conflicts=False)
     return IdentifyOutcome(subject=update.subject, subject_path=update.path, results_path=path, fits=ident.fits,
                            alternatives=ident.alternatives, plant=plant, protocol=protocol, changes=update.changes,
                            warnings=list(getattr(update.subject, "warnings", ())))
@@ -343,6 +362,11 @@ def _write_subject(prepared: PreparedIdentify, fitted: Subject, results_path: Pa
                                    prepared.existing, results_path, refuse_conflicts=True,
                                    new_file_max_mA=prepared.person_max_mA,
                                    new_file_control=prepared.plant.control if prepared.plant is not None else {})
+    except SubjectConflict as exc:
+        raise SubjectConflict(f"{exc}; {refit}") from None
+    except InputError as exc:                       # (after stimulating: not "bad input, nothing stimulated")
+        raise RunAborted(f"the session is complete but the subject file could not be written: {exc}; {refit}",
+                         str(results_path)) from None
     except KeyboardInterrupt:
         raise RunAborted(f"stopped while writing the subject file, which is as it was; the session is complete and "
                          f"the identified values are in {results_path} (attribute identified_subject); {refit}",

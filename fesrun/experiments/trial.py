@@ -119,6 +119,11 @@ def controller_settings(name: str, subject: Subject, subject_path: Path, protoco
                                                     f"{', '.join(CONTROLLERS)}")
         check_mapping(proto_doc, ("controller", section), protocol.controller[section], CONTROLLERS[section].keys)
     layers = []
+    unknown = [section for section in subject.control if section not in CONTROLLERS]
+    if unknown:                                         # a misspelt section would drop the person's gains silently
+        load_document(subject_path, SubjectFileError).fail(
+            ("control", unknown[0]), f"control.{unknown[0]}: unknown controller; expected one of: "
+                                     f"{', '.join(CONTROLLERS)}")
     if subject.control.get(name) is not None:
         subject_doc = load_document(subject_path, SubjectFileError)
         layers.append(("subject file", subject_doc, ("control", name), subject.control[name]))
@@ -197,8 +202,9 @@ def _prepare_locked(spec, controller: str, subject_id: str, protocol_path, plant
         raise InputError(f"{subject_path}: saturation_mA = {have.saturation_mA:g} is above this run's limit of "
                          f"{limits.max_mA:g} mA (protocol {stim['max_mA']:g}, participant {have.max_mA:g}, rig "
                          f"{rig.description.ceiling_mA:g}); a controller at full stimulation would be clamped")
-    if leg and not leg.replace("_", "").replace("-", "").isalnum():
-        raise InputError(f"--leg {leg!r} may hold only letters, digits, '_' and '-' (e.g. RL, LL)")
+    if leg:
+        check_id(leg, "--leg")                          # (e.g. RL, LL)
+    inside(results_dir, subject_id)                     # (results/<id> may not lead elsewhere)
     check_room("--results", results_dir, protocol)
     prepared = PreparedTrial(controller, settings, source, subject, subject_path, protocol, rig, limits, seed,
                              results_dir, leg)

@@ -6,7 +6,9 @@ one, never a part of either; a temporary file left by a kill is named ``.<name>.
 
 from __future__ import annotations
 
+import errno
 import os
+import stat
 import tempfile
 from pathlib import Path
 
@@ -48,8 +50,22 @@ def _link_exclusive(tmp: str, path: Path, raw: bytes) -> None:
         raise
 
 
+def _mode_for(path: Path) -> int:
+    """The permission bits the new file gets: the old file's, else what the umask allows (as ``open`` would)."""
+    try:
+        return stat.S_IMODE(path.stat().st_mode)
+    except FileNotFoundError:
+        umask = os.umask(0)
+        os.umask(umask)
+        return 0o666 & ~umask
+
+
 def write_atomic(path: str | Path, data: str | bytes, exclusive: bool = False) -> Path:
     """Write ``data`` (text as UTF-8) to ``path`` in one step.
+
+    Only a regular file is ever replaced: a symbolic link, a device (``/dev/null``), a FIFO or a
+    folder at ``path`` is refused, so a mistyped output name can't destroy one. The new file keeps
+    the old one's permissions (a lab's shared files stay readable to the group).
 
     Parameters
     ----------
@@ -59,12 +75,24 @@ def write_atomic(path: str | Path, data: str | bytes, exclusive: bool = False) -
     Raises
     ------
     OSError
-        The folder can't be written, the disk is full...: ``path`` is then as it was.
+        The folder can't be written, the disk is full, ``path`` is not a regular file...: ``path``
+        is then as it was. The error names ``path``.
     """
     path = Path(path)
     raw = data.encode("utf-8") if isinstance(data, str) else data
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        existing = path.lstat()
+    except FileNotFoundError:
+        existing = None
+    if existing is not None and not stat.S_ISREG(existing.st_mode):
+        raise OSError(errno.EEXIST, "exists and is not a regular file (fesrun replaces only regular files)",
+                      str(path))
+    try:
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    except OSError as exc:
+        raise OSError(exc.errno, exc.strerror, str(path)) from exc
+    try:
+        os.fchmod(fd, _mode_for(path))
         with os.fdopen(fd, "wb") as f:
             f.write(raw)
             f.flush()
@@ -74,11 +102,13 @@ def write_atomic(path: str | Path, data: str | bytes, exclusive: bool = False) -
             os.unlink(tmp)
         else:
             os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         try:
             os.unlink(tmp)
         except OSError:
             pass
+        if isinstance(exc, OSError) and not isinstance(exc, FileExistsError) and exc.filename is None:
+            raise OSError(exc.errno, exc.strerror, str(path)) from exc     # (a full disk's error names no file)
         raise
     _fsync_folder(path.parent)
     return path

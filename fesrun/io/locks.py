@@ -2,8 +2,10 @@
 
 The lock is an OS file lock (``flock``) on ``<subjects>/.locks/<id>.lock``: the kernel releases
 it when the holding process ends in any way (SIGKILL, a crash), so a stale lock never blocks.
-The file holds who took it (command, pid, host, start time), for the refusal's message; it is
-never removed (removing it would let two processes lock two different files of one name).
+The file holds who took it (command, pid, host, start time), for the refusal's message; fesrun
+never removes it, and a lock is taken only on the file that still bears the name once it is locked.
+Removing ``.locks`` by hand while a command runs defeats it (a second command then locks a new
+file); there is no reason to, since a stale lock never blocks.
 
 Within one process the lock is re-entrant (a count per lock file): it keeps other processes
 out, and a library user who prepares a session twice is not refused by itself.
@@ -61,6 +63,24 @@ def _holder_text(fd: int) -> str:
         return "another fesrun process"
 
 
+def _open_lock_file(folder: Path, path: Path, subject_id: str) -> int:
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        return os.open(path, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o644)
+    except OSError as exc:
+        raise InputError(f"can't create the lock of subject {subject_id} in {folder} "
+                         f"({exc.strerror or exc}); the subjects folder must be writable") from None
+
+
+def _still_named(fd: int, path: Path) -> bool:
+    """True if the locked descriptor is still the file at ``path`` (not one removed or replaced since it was opened)."""
+    try:
+        named, held = os.stat(path), os.fstat(fd)
+    except OSError:
+        return False
+    return (named.st_dev, named.st_ino) == (held.st_dev, held.st_ino)
+
+
 class SubjectLock:
     """The subject's lock, held by this process until :meth:`release` (or the process ends)."""
 
@@ -105,20 +125,21 @@ def lock_subject(subjects_dir: str | Path, subject_id: str) -> SubjectLock:
     if held is not None:
         held.count += 1
         return SubjectLock(path, subject_id)
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-        fd = os.open(path, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o644)
-    except OSError as exc:
-        raise InputError(f"can't create the lock of subject {subject_id} in {folder} "
-                         f"({exc.strerror or exc}); the subjects folder must be writable") from None
-    if fcntl is not None:
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            holder = _holder_text(fd)
-            os.close(fd)
-            raise SubjectBusy(f"subject {subject_id} is in use by {holder}; one command at a time may stimulate "
-                              f"or write a subject") from None
+    for _ in range(100):
+        fd = _open_lock_file(folder, path, subject_id)
+        if fcntl is not None:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                holder = _holder_text(fd)
+                os.close(fd)
+                raise SubjectBusy(f"subject {subject_id} is in use by {holder}; one command at a time may "
+                                  f"stimulate or write a subject") from None
+        if _still_named(fd, path):
+            break
+        os.close(fd)                                # removed or replaced meanwhile: lock the file now named so
+    else:
+        raise InputError(f"the lock file {path} keeps being replaced; is something removing {folder}?")
     info = {"command": command_line(), "pid": os.getpid(), "host": socket.gethostname(),
             "since": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M:%S UTC")}
     try:

@@ -44,7 +44,7 @@ import numpy as np
 
 from .. import __version__
 from ..errors import FesrunError
-from .names import check_id
+from .names import check_id, inside
 from .records import COLUMNS, DERIVED, StepRecord
 from ..rig.interfaces import Calibration
 
@@ -206,8 +206,8 @@ def mark_stale_sessions(subject_dir: Path) -> list[Path]:
                     if decode_attr(group.attrs.get("status")) == "running":
                         group.attrs["status"] = "aborted"
                         group.attrs["n_samples"] = min((d.shape[0] for d in group.values()), default=0)
-        except OSError:
-            continue
+        except (OSError, ValueError, TypeError, KeyError, RecursionError):
+            continue                    # unreadable or damaged (a pid that isn't a number...): leave it as it is
         marked.append(path)
     return marked
 
@@ -283,7 +283,7 @@ class SessionStore:
             raise ValueError(f"attrs may not set the store's own attributes {sorted(clash)}")
         encoded = {name: encode_attr(value) for name, value in attrs.items()}   # fail before creating
 
-        subject_dir = Path(results_dir) / subject_id
+        subject_dir = inside(results_dir, subject_id)
         stale = mark_stale_sessions(subject_dir)
         subject_dir.mkdir(parents=True, exist_ok=True)
         now = _utc_now()
@@ -593,19 +593,44 @@ def open_session(path) -> SessionData:
     -------
     SessionData
     """
+    try:
+        with h5py.File(path, "r") as f:
+            return _read_session(Path(path), f)
+    except RecursionError:
+        raise ValueError("an attribute is nested too deeply to be fesrun's") from None
+
+
+def _groups(f: h5py.File, name: str) -> h5py.Group:
+    """``/steps`` or ``/fits``: a group (empty if absent) whose members are groups, as fesrun writes them."""
+    group = f.get(name, {})
+    if not isinstance(group, (h5py.Group, dict)):
+        raise ValueError(f"/{name} is not a group")
+    for member in group:
+        if not isinstance(group[member], h5py.Group):
+            raise ValueError(f"/{name}/{member} is not a group")
+    return group
+
+
+def _read_session(path: Path, f: h5py.File) -> SessionData:
+    """Read an open session file, refusing (ValueError) a layout fesrun does not write: a damaged or crafted file."""
     order = {name: i for i, name in enumerate({**COLUMNS, **DERIVED})}
-    with h5py.File(path, "r") as f:
-        steps = {}
-        for name in sorted(f.get("steps", {})):
-            group = f["steps"][name]
-            names = sorted(group, key=lambda c: (order.get(c, len(order)), c))
-            steps[name] = StepData(name, _decode_all(group.attrs), {c: group[c][()] for c in names},
-                                   {c: decode_attr(group[c].attrs.get("units", "")) for c in names})
-        fits = {}
-        for name in sorted(f.get("fits", {})):
-            group = f["fits"][name]
-            fits[name] = {**_decode_all(group.attrs), **{key: ds[()] for key, ds in group.items()}}
-        return SessionData(Path(path), _decode_all(f.attrs), steps, fits)
+    steps = {}
+    for name, group in sorted(_groups(f, "steps").items()):
+        names = sorted(group, key=lambda c: (order.get(c, len(order)), c))
+        columns = {}
+        for c in names:
+            ds = group[c]
+            if not isinstance(ds, h5py.Dataset) or ds.ndim != 1 or ds.dtype.kind not in "biuf":
+                raise ValueError(f"/steps/{name}/{c} is not a column of numbers")
+            columns[c] = ds[()]
+        if len({len(v) for v in columns.values()}) > 1:
+            raise ValueError(f"/steps/{name}: its columns differ in length")
+        steps[name] = StepData(name, _decode_all(group.attrs), columns,
+                               {c: decode_attr(group[c].attrs.get("units", "")) for c in names})
+    fits = {}
+    for name, group in sorted(_groups(f, "fits").items()):
+        fits[name] = {**_decode_all(group.attrs), **{key: ds[()] for key, ds in group.items()}}
+    return SessionData(path, _decode_all(f.attrs), steps, fits)
 
 
 def _session_key(path: Path):

@@ -137,11 +137,16 @@ def update_subject_file(path: str | Path, fitted: Subject, base: Subject | None,
         if clashes:
             raise SubjectConflict(f"{path} changed while the session ran ({', '.join(map(_where, clashes))} differ "
                                   f"from the version it started from); nothing was written; {kept}")
-    if any(p in changed and t.get(p) is not None and o.get(p) != t.get(p) for p in PULSE_TRAIN):
+    if any(o.get(p) != t.get(p) for p in PULSE_TRAIN):
+        # The parameters hold only for the pulse train they were measured with (section 2.2.1): the
+        # file may take the session's train only if none of its values of the other one would remain.
         stale = [p for p in t if p not in changed and p not in PULSE_TRAIN]
         if stale:
-            raise SubjectConflict(f"{path} holds parameters of another pulse train ({', '.join(map(_where, stale[:3]))}"
-                                  f"...); they hold only for theirs (section 2.2.1); nothing was written; {kept}")
+            train = ", ".join(f"{_where(p)} = {o.get(p):g}" for p in PULSE_TRAIN)
+            raise SubjectConflict(f"{path} holds parameters of another pulse train than the session's ({train}): "
+                                  f"{', '.join(map(_where, stale[:3]))}...; they hold only for theirs (section "
+                                  f"2.2.1); nothing was written; {kept}; use another subject id for that pulse train")
+        changed = sorted(set(changed) | set(PULSE_TRAIN))
 
     merged = deepcopy(subject_to_dict(theirs))
     for section, name in changed:

@@ -75,6 +75,7 @@ _MAX_INT_TEXT = 100
 separators fits): PyYAML's base-60 ``1:2:3`` ints are computed in time quadratic in their length."""
 
 _INT_TAG = "tag:yaml.org,2002:int"
+_FLOAT_TAG = "tag:yaml.org,2002:float"
 
 
 class _Refused(Exception):
@@ -247,13 +248,30 @@ _scalar_loader = yaml.SafeLoader("")
 _FLOAT = re.compile(r"^[-+]?(\d+(\.\d*)?|\.\d+)([eE][-+]?\d+)?$")
 
 
+_OCTAL_1_1 = re.compile(r"[-+]?0[0-9_]+")     # YAML 1.1 reads 040 as octal 32
+
+
 def _construct_scalar(node: yaml.ScalarNode) -> Any:
-    """The Python value of a scalar node: PyYAML's safe rules, plus _FLOAT, plus the integer range."""
+    """The Python value of a scalar node: PyYAML's safe rules, plus _FLOAT, plus the integer range.
+
+    YAML 1.1's surprising numbers are refused rather than read: a leading 0 (``040`` is octal 32),
+    base 60 (``1:30`` is 90) and a float that underflows to 0 (``1e-400``): in a current limit or
+    a gain, a silent misreading is worse than an error.
+    """
+    text = node.value
+    if node.style is None and node.tag in (_INT_TAG, _FLOAT_TAG) and len(text) <= _MAX_INT_TEXT:
+        if ":" in text:
+            raise _OutOfRange(_line(node), f"{text} would be read as a base-60 number; write the number you mean")
+        if _OCTAL_1_1.fullmatch(text):
+            raise _OutOfRange(_line(node), f"{text} would be read as an octal number; write it without the "
+                                           f"leading 0")
     if node.tag == _INT_TAG:
         return _construct_int(node)
     value = _construct(node)
     if isinstance(value, str) and node.style is None and _FLOAT.match(value):
-        return float(value)
+        value = float(value)
+    if isinstance(value, float) and value == 0.0 and re.search(r"[1-9]", text.lower().split("e")[0]):
+        raise _OutOfRange(_line(node), f"{text} is too small a number: it would be read as 0")
     return value
 
 

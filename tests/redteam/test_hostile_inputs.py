@@ -113,7 +113,35 @@ def session_in_other_folder(lab: Path) -> None:
     shutil.copy(session_file(lab), target)
 
 
-ID = ("P1", "--results", "results", "--subjects", "subjects")
+STATS = ["report", "stats", "--compare", "fc,pd", "--metric", "rms_deg", "--table", "t.csv"]
+
+
+def stats_table(lab: Path) -> None:
+    write(lab / "t.csv", "subject,condition,rms_deg\n" + "".join(
+        f"S{i},{c},{1 + i * 0.1 + (c == 'fc')}\n" for i in range(6) for c in ("fc", "pd")))
+
+
+def _first_complete_step(f: h5py.File) -> h5py.Group:
+    return next(g for g in f["steps"].values() if g.attrs["status"] == "complete")
+
+
+def nan_force(lab: Path) -> None:
+    with h5py.File(session_file(lab), "r+") as f:
+        force = _first_complete_step(f)["force_N"]
+        force[...] = float("nan")
+
+
+def step_as_dataset(lab: Path) -> None:
+    with h5py.File(session_file(lab), "r+") as f:
+        name = _first_complete_step(f).name
+        del f[name]
+        f[name] = [1.0, 2.0]
+
+
+def short_column(lab: Path) -> None:
+    with h5py.File(session_file(lab), "r+") as f:
+        force = _first_complete_step(f)["force_N"]
+        force.resize((force.shape[0] - 10,))
 
 
 def identify(*extra: str, subject: str = "P1") -> Callable[[Path], list]:
@@ -244,6 +272,44 @@ CASES = [
     Case("set-huge-int", trial("--set", f"kp={BIG}"), r"--set 'kp=9+': integer 9+\.\.\. is out of range"),
     Case("set-no-key", trial("--set", "=3"), r"--set '=3': expected KEY=VALUE"),
     Case("set-unknown-key", trial("--set", "kq=3"), r"--set kq: pd has no setting 'kq'"),
+    # -- what a second review found ---------------------------------------------------------------
+    Case("stats-csv-over-subject-file", lambda lab: STATS + ["--csv", "subjects/P1.yaml"],
+         r"--csv subjects/P1\.yaml exists and is not a table `fesrun report stats` wrote", stats_table),
+    Case("stats-csv-over-its-own-table", lambda lab: STATS + ["--csv", "t.csv"],
+         r"--csv t\.csv exists and is not a table", stats_table),
+    Case("stats-csv-over-a-symlink", lambda lab: STATS + ["--csv", "out.csv"],
+         r"--csv: can't write out\.csv \(exists and is not a regular file",
+         lambda lab: (stats_table(lab), (lab / "out.csv").symlink_to(lab / "subjects" / "P2.yaml"))),
+    Case("stats-csv-over-a-fifo", lambda lab: STATS + ["--csv", "out.fifo"], r"--csv: can't write out\.fifo \(exists and is not a regular",
+         lambda lab: (stats_table(lab), os.mkfifo(lab / "out.fifo"))),
+    Case("subject-control-misspelt", trial(), r"subjects/P1\.yaml:\d+: control\.PD: unknown controller",
+         subject_text(lambda t: t.replace("  pd: {kp", "  PD: {kp"))),
+    Case("subject-max-mA-octal", trial(), r"subjects/P1\.yaml:\d+: 070 would be read as an octal number",
+         subject_text(lambda t: t.replace("max_mA: 80", "max_mA: 070"))),
+    Case("set-base-60", trial("--set", "kp=1:30"), r"--set 'kp=1:30': 1:30 would be read as a base-60 number"),
+    Case("leg-too-long", trial("--leg", "R" * 100), r"--leg 'R+' must start with a letter or digit"),
+    Case("leg-unicode-digits", trial("--leg", "R\u00b2"), r"--leg 'R\u00b2' must start with a letter or digit"),
+    Case("identify-history-outside", identify(), r"subjects/history/P1 would be outside subjects",
+         lambda lab: ((lab / "subjects" / "history").mkdir(), (lab / "elsewhere").mkdir(),
+                      (lab / "subjects" / "history" / "P1").symlink_to(lab / "elsewhere"))),
+    Case("identify-history-is-a-file", identify(), r"subjects/history must be a folder",
+         lambda lab: write(lab / "subjects" / "history", "x") and None),
+    Case("identify-subject-file-is-a-link", identify(), r"subjects/P1\.yaml is not a regular file",
+         lambda lab: (shutil.move(lab / "subjects" / "P1.yaml", lab / "subjects" / "real.yaml"),
+                      (lab / "subjects" / "P1.yaml").symlink_to("real.yaml"))),
+    Case("identify-results-folder-leads-elsewhere", identify(), r"results/P1 would be outside results",
+         lambda lab: (shutil.move(lab / "results" / "P1", lab / "elsewhere"),
+                      (lab / "results" / "P1").symlink_to(lab / "elsewhere"))),
+    Case("refit-other-pulse-train", refit(), r"subjects/P1\.yaml holds parameters of another pulse train than the "
+                                             r"session's", subject_text(lambda t: t.replace("frequency_Hz: 35",
+                                                                                            "frequency_Hz: 50"))),
+    Case("refit-damaged-plant-record", refit(), r"record of its virtual participant is damaged; nothing was written",
+         set_attr("plant", "id: P1\n")),
+    Case("refit-nan-force", refit(), r"its recorded data can't be fitted", nan_force),
+    Case("refit-step-is-a-dataset", refit(), r"not a readable fesrun session file \(/steps/.* is not a group\)",
+         step_as_dataset),
+    Case("export-column-cut-short", lambda lab: ["report", "export", "P1", "--results", "results"],
+         r"not a readable fesrun session file \(/steps/.*: its columns differ in length\)", short_column),
     # -- refit: the session file is input too ----------------------------------------------------
     Case("refit-id-path-trick", refit(), r"the session's subject id '\.\./\.\./\.\./\.\./elsewhere/OUT' must start",
          set_attr("subject_id", "../../../../elsewhere/OUT")),
@@ -404,3 +470,17 @@ def test_an_os_error_outside_a_run_is_a_message_not_a_traceback(lab, monkeypatch
     assert result.exit_code == 2, result.output
     assert "Traceback" not in result.output
     assert re.match(r"error: results/P1/figures/.*\.png: Permission denied", result.output), result.output
+
+
+def test_a_damaged_session_left_running_never_blocks_the_subject(lab, stimulation):
+    """A 'running' session file whose pid is not a number (damaged, or crafted): left alone, the trial runs."""
+    damaged = lab / "results" / "P1" / "2020-01-01T00-00-00_identify.h5"
+    shutil.copy(session_file(lab), damaged)
+    import socket
+    with h5py.File(damaged, "r+") as f:
+        f.attrs.update(status="running", hostname=socket.gethostname(), pid="x")
+    result = CliRunner().invoke(app, trial()(lab))
+    assert result.exit_code == 0, result.output
+    assert stimulation, "the trial ran"
+    with h5py.File(damaged, "r") as f:
+        assert f.attrs["status"] == "running"

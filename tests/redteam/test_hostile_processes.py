@@ -125,6 +125,7 @@ PHASES = [
     ("prepare", "TERM", 1, "error: stopped by SIGTERM (no stimulation was running)", False, None),
     ("run", "INT", 1, "error: stopped by Ctrl-C; stimulation is off and the samples are kept in", True, "aborted"),
     ("run", "TERM", 1, "error: stopped by SIGTERM; stimulation is off and the samples are kept in", True, "aborted"),
+    ("run", "HUP", 1, "error: stopped by SIGHUP; stimulation is off and the samples are kept in", True, "aborted"),
     ("fit", "INT", 1, "error: stopped by Ctrl-C; stimulation is off and the samples are kept in", True, "aborted"),
     ("fit", "TERM", 1, "error: stopped by SIGTERM; stimulation is off and the samples are kept in", True, "aborted"),
     ("write", "INT", 1, "error: stopped while writing the subject file, which is as it was", True, "complete"),
