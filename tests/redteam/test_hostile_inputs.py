@@ -409,9 +409,12 @@ def run_case(lab: Path, case: Case, stimulation: list):
     return result
 
 
-def test_the_corpus_is_large_enough():
+def test_the_corpus_is_large_enough_and_the_readme_counts_it():
     assert len(CASES) >= 60
     assert len({c.name for c in CASES}) == len(CASES)
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    (count,) = re.findall(r"is the corpus that holds this: (\d+) hostile", readme)
+    assert int(count) == len(CASES)
 
 
 @pytest.mark.parametrize("case", CASES, ids=[c.name for c in CASES])
