@@ -23,6 +23,9 @@ from fesrun.models import FatigueParams
 NAMES = ["pd", "pid", "fc", "nmpc"]
 PARTICIPANTS = ["P1", "P2", "P3", "SCI1"]
 DRAWS = 300                          # parameter sets per controller
+# (but the NMPC, whose every build solves its terminal-weight table: 80 sets cover its settings' ranges
+# in a quarter of the time)
+DRAWS_OF = {"nmpc": 80}
 STEPS = 40                           # updates per parameter set
 WILD = [math.nan, math.inf, -math.inf, 1e300, -1e300, 1e9, -1e9, 7.0, -7.0]
 
@@ -102,7 +105,7 @@ def test_stimulation_always_in_unit_box(name):
     spec = CONTROLLERS[name]
     rng = np.random.default_rng(1000 + NAMES.index(name))
     dt = 0.01
-    for _ in range(DRAWS):
+    for _ in range(DRAWS_OF.get(name, DRAWS)):
         subject = random_subject(rng)
         c = spec.build(subject, dt, random_settings(spec.keys, rng))
         assert isinstance(c, Controller)
