@@ -36,7 +36,8 @@ class _Commands(TyperGroup):
     """fesrun's command group, with the one handler that turns what goes wrong into a message and an exit code.
 
     Exit codes: 0 done; 1 a run stopped (its data kept), was interrupted, or fesrun failed; 2 bad
-    input or an unusable file or folder (nothing stimulated). fesrun's own errors
+    input or an unusable file or folder (nothing stimulated), or after an identification a subject
+    file that can't take its fit (kept in the session file). fesrun's own errors
     (:class:`FesrunError`) and the file system's (:class:`OSError`) never show a traceback; any other
     exception is a bug in fesrun and shows its traceback with a request to report it. SIGTERM is
     Ctrl-C for the whole command, so it too ends through here (a run stops stimulation first).
@@ -165,7 +166,7 @@ def _identify(subject: str, protocol: Path | None, plant: Path | None, seed, rea
     "sinusoidal stimulation, fatigue protocol), streams every sample to RESULTS/SUBJECT/<time>_identify.h5, "
     "fits each parameter group, prints the fitted values with their fit RMS, and writes them into "
     "SUBJECTS/SUBJECT.yaml: only the fitted physiology changes, merged with the file as it is when the session "
-    "ends (the person's max_mA, tuned gains and notes stay; a value edited meanwhile that the session fitted too "
+    "ends (the person's max_mA, tuned gains and description stay; a value edited meanwhile that the session fitted too "
     "is refused, exit 2, and the fit kept in the session file); an earlier version is kept under "
     "SUBJECTS/history/. One command at a time per subject (a second is refused). Ctrl-C stops stimulation at once "
     "and keeps the data.\n\n"

@@ -109,3 +109,30 @@ def test_the_lock_keeps_other_processes_out_is_reentrant_here_and_goes_with_its_
         holder.kill()
         holder.wait()
     lock_subject(tmp_path, "P1").release()              # the kernel released it with the process
+
+
+TRY = textwrap.dedent("""
+    import sys
+    from fesrun.io.locks import SubjectBusy, lock_subject
+    try:
+        lock_subject(sys.argv[1], "P1").release()
+        print("free")
+    except SubjectBusy:
+        print("busy")
+""")
+
+
+def try_from_another_process(folder) -> str:
+    return subprocess.run([sys.executable, "-c", TRY, str(folder)], capture_output=True, text=True, check=True,
+                          env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}).stdout.strip()
+
+
+def test_the_lock_goes_only_with_its_last_hold_in_this_process(tmp_path):
+    outer = lock_subject(tmp_path, "P1")
+    inner = lock_subject(tmp_path, "P1")
+    inner.release()
+    assert try_from_another_process(tmp_path) == "busy"      # the outer hold keeps it
+    inner.release()                                           # (a second release of one hold does nothing)
+    assert try_from_another_process(tmp_path) == "busy"
+    outer.release()
+    assert try_from_another_process(tmp_path) == "free"

@@ -7,6 +7,7 @@ three-way merge of :mod:`fesrun.io.subject_updates` value by value.
 
 from __future__ import annotations
 
+import os
 from dataclasses import replace
 from pathlib import Path
 
@@ -170,6 +171,8 @@ def test_merge_refuses_a_removed_file_a_missing_one_and_another_pulse_train(tmp_
 def test_four_saves_in_one_second_keep_every_earlier_version(tmp_path, p1):
     path = tmp_path / "P1.yaml"
     for max_mA in (60.0, 61.0, 62.0, 63.0):
+        if path.exists():
+            os.utime(path, ns=(1_765_000_000_000_000_000,) * 2)      # every version written at the same instant
         save_subject(replace(p1, stimulation=replace(p1.stimulation, max_mA=max_mA)), path)
     kept = sorted((tmp_path / "history" / "P1").glob("*.yaml"))
     assert len(kept) == 3
@@ -190,3 +193,46 @@ def test_refit_prints_what_it_changed_in_the_subject_file(tmp_path):
     (row,) = [line for line in result.output.splitlines() if "stimulation.threshold_mA" in line]
     assert "31" in row
     assert "max_mA" not in result.output.split("Changed in")[1].split("subject file:")[0]
+
+
+def test_a_value_no_fit_makes_is_kept_and_a_limit_is_written_as_given(tmp_path, p1):
+    """knee.c4 (optional, never fitted) survives a session's knee; max_mA is not rounded (it could go up)."""
+    path = save_subject(replace(p1, knee=replace(p1.knee, c4=1.5),
+                                stimulation=replace(p1.stimulation, max_mA=69.999999999)), tmp_path / "P1.yaml")
+    ours = replace(p1, knee=replace(p1.knee, alpha=1.5, c4=None))
+    update = update_subject_file(path, ours, load_subject(path), "s.h5", refuse_conflicts=True)
+    merged = load_subject(path)
+    assert merged.knee.c4 == 1.5 and merged.knee.alpha == 1.5
+    assert merged.stimulation.max_mA == 69.999999999
+    assert [c.where for c in update.changes] == ["knee.alpha"]
+
+
+def test_a_pulse_train_edited_during_the_session_is_a_conflict(tmp_path, p1):
+    path = save_subject(p1, tmp_path / "P1.yaml")
+    save_subject(replace(p1, stimulation=replace(p1.stimulation, frequency_Hz=50.0)), path)   # by hand, meanwhile
+    ours = replace(p1, knee=replace(p1.knee, alpha=1.5), Ta=0.2, fatigue=replace(p1.fatigue, T_f=40.0),
+                   stimulation=replace(p1.stimulation, threshold_mA=25.0, saturation_mA=70.0))
+    with pytest.raises(SubjectConflict, match=r"stimulation\.frequency_Hz differ"):
+        update_subject_file(path, ours, p1, "s.h5", refuse_conflicts=True)
+    assert load_subject(path).stimulation.frequency_Hz == 50.0
+
+
+def test_warnings_of_a_written_file_point_at_its_lines(tmp_path, p1):
+    path = save_subject(p1, tmp_path / "P1.yaml")
+    update = update_subject_file(path, replace(p1, Ta=0.005), p1, "s.h5", refuse_conflicts=True)
+    (warning,) = update.subject.warnings
+    line = next(i for i, text in enumerate(path.read_text().splitlines(), 1) if text.strip().startswith("Ta:"))
+    assert warning.startswith(f"{path}:{line}: activation.Ta = 0.005 s is outside the plausible range")
+
+
+def test_refit_of_a_session_that_started_from_a_subject_file(tmp_path):
+    """The second identification began from the first one's file: its refit writes what it fitted anew."""
+    identify(tmp_path, seed=1)
+    second = identify(tmp_path, seed=2)
+    path = second.subject_path
+    edit(path, lambda d: (d["stimulation"].update(max_mA=77.0, saturation_mA=60.0), d["control"]["pd"].update(kd=0.7)))
+    refitted = refit_session(second.results_path, tmp_path / "subjects")
+    after = load_subject(path, require_model=False)
+    assert after.stimulation.max_mA == 77.0 and after.control["pd"]["kd"] == 0.7
+    assert after.stimulation.saturation_mA == pytest.approx(second.subject.stimulation.saturation_mA, rel=1e-6)
+    assert "stimulation.saturation_mA" in {c.where for c in refitted.changes}

@@ -25,7 +25,7 @@ import numpy as np
 from ..errors import InputError
 from ..io.atomic import write_atomic
 from ..io.names import inside
-from ..io.store import decode_attr, open_session
+from ..io.store import decode_attr, list_sessions, open_session
 from ..io.textfiles import MIB, read_user_text
 
 
@@ -285,7 +285,14 @@ def markdown(table: PairedTable, result) -> str:
     return "\n".join(lines)
 
 
-STATS_CSV_HEADER = (b"subject,leg,", b",difference,trials")   # how the first line of write_csv's tables begins, ends
+def _stats_header(a: str, b: str, metric: str) -> list[str]:
+    """The header row of the table :func:`write_csv` writes."""
+    return ["subject", "leg", f"{a}_{metric}", f"{b}_{metric}", "difference", "trials"]
+
+
+# How the first line of every such table begins and ends, whatever its conditions and metric.
+STATS_CSV_HEADER = tuple(",".join(part).encode() for part in (_stats_header("", "", "")[:2] + [""],
+                                                              [""] + _stats_header("", "", "")[-2:]))
 
 
 def write_csv(table: PairedTable, path: str | Path) -> Path:
@@ -301,7 +308,7 @@ def write_csv(table: PairedTable, path: str | Path) -> Path:
                              f"file name (or remove that file first)")
     text = io.StringIO(newline="")
     writer = csv.writer(text)
-    writer.writerow(["subject", "leg", f"{a}_{table.metric}", f"{b}_{table.metric}", "difference", "trials"])
+    writer.writerow(_stats_header(a, b, table.metric))
     for row in summary_rows(table):
         writer.writerow([f"{v:.6g}" if isinstance(v, float) else v for v in row])
     return _write_output(path, text.getvalue(), "--csv")
@@ -336,7 +343,6 @@ def _matlab_name(name: str) -> str:
 
 
 def _sessions(results_dir: Path, subject_id: str, session: str | None) -> list[Path]:
-    from ..io.store import list_sessions
     if session:
         path = Path(session)
         if not path.is_file():

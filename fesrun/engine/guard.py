@@ -17,7 +17,7 @@ from ..rig.interfaces import Rig
 # Ctrl-C for a run, so each stops stimulation first; SIGKILL can't be caught (the session file is then
 # marked aborted by the next run).
 STOP_SIGNALS = tuple(getattr(signal, name) for name in ("SIGTERM", "SIGHUP", "SIGQUIT") if hasattr(signal, name))
-# True once this process has started a guarded run (for the message of a Ctrl-C that ends the command).
+# How many guarded runs this process has started (a Ctrl-C that ends the command says whether one ran).
 runs_started = 0
 
 
@@ -44,23 +44,37 @@ def sigterm_as_interrupt() -> Iterator[None]:
             signal.signal(sig, handler)
 
 
+_deferred: list[str] = []       # stop signals that arrived while held, oldest first
+
+
 @contextmanager
 def held_signals() -> Iterator[None]:
-    """Let no Ctrl-C or SIGTERM interrupt the block (stopping the actuators, closing the file).
+    """Let no Ctrl-C or stop signal interrupt the block (stopping the actuators, closing a file, a write).
 
     A second Ctrl-C pressed while stimulation is being stopped must not cut the stop short (on a
-    serial device, half a command); signals that arrive in the block are dropped -- the run is
-    already stopping.
+    serial device, half a command). A signal that arrives in the block is kept: :func:`take_deferred`
+    tells the caller, which acts on it once the block is done (or drops it when already stopping).
     """
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    previous = {sig: signal.signal(sig, lambda signum, frame: None) for sig in (signal.SIGINT, *STOP_SIGNALS)}
+
+    def defer(signum, frame):
+        _deferred.append("Ctrl-C" if signum == signal.SIGINT else signal.Signals(signum).name)
+
+    previous = {sig: signal.signal(sig, defer) for sig in (signal.SIGINT, *STOP_SIGNALS)}
     try:
         yield
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+
+
+def take_deferred() -> str | None:
+    """Return the first stop signal held back since the last call (``Ctrl-C``, ``SIGTERM``...), or None; forget them."""
+    first = _deferred[0] if _deferred else None
+    _deferred.clear()
+    return first
 
 
 def interrupt_name(exc: KeyboardInterrupt) -> str:
@@ -101,10 +115,12 @@ def guarded_run(rig: Rig, store: SessionStore) -> Iterator[None]:
     """
     global runs_started
     runs_started += 1
+    aborted = False
     try:
         with sigterm_as_interrupt():
             yield
     except BaseException as exc:
+        aborted = True
         with held_signals():
             rig.stop()                                  # first, whatever happened (stimulation before the rest)
             reason = stop_reason(exc)
@@ -118,3 +134,5 @@ def guarded_run(rig: Rig, store: SessionStore) -> Iterator[None]:
                 rig.stop()                              # (again: a second Ctrl-C may have cut the first one off)
             finally:
                 rig.close()                             # (a real rig frees its port)
+        if aborted:
+            take_deferred()                             # (already stopping: a second Ctrl-C adds nothing)

@@ -21,6 +21,7 @@ from typing import Protocol as TypingProtocol
 
 import numpy as np
 
+from ..errors import RunAborted
 from ..io.records import StepRecord
 from ..io.store import SessionStore
 from ..io.subjects import subject_text
@@ -29,7 +30,7 @@ from ..protocol.schema import Protocol, Step
 from ..rig.factory import RIG_KINDS, open_rig
 from ..rig.interfaces import Rig
 from ..rig.kinds import RigDescription, RigInputs
-from .guard import guarded_run
+from .guard import guarded_run, held_signals, take_deferred
 from .link import ControlLink
 from .runner import ProgressFn, Runner
 
@@ -179,8 +180,13 @@ def run_session(setup: SessionSetup, experiment: Experiment, progress: ProgressF
         deadlines = deadline_summary(late)
         store.set_attrs(deadlines=deadlines)
         experiment.finish(rig, store)
-    clamp_counts = rig.clamp_counts()
-    store.set_attrs(clamp_counts=clamp_counts)
-    protocol_time = rig.clock.now()
-    store.finish("complete")
+    with held_signals():                        # a Ctrl-C now must not leave the finished session "running"
+        clamp_counts = rig.clamp_counts()
+        store.set_attrs(clamp_counts=clamp_counts)
+        protocol_time = rig.clock.now()
+        store.finish("complete")
+    interrupted = take_deferred()
+    if interrupted is not None:
+        raise RunAborted(f"stopped by {interrupted} as the session ended; stimulation is off and the session is "
+                         f"complete in {store.path}", str(store.path))
     return SessionResult(store.path, clamp_counts, protocol_time, deadlines, store.stale_marked)

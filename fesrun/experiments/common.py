@@ -26,6 +26,12 @@ from ..rig.factory import RIG_KINDS
 from ..rig.kinds import RigDescription
 from ..rig.safety import StimulationLimits
 
+
+def _nearest_existing(folder: Path) -> Path:
+    """``folder``, or the nearest folder above it that exists (where a missing one would be created)."""
+    return next(p for p in (folder, *folder.absolute().parents) if p.exists())
+
+
 def check_folders(folders: dict) -> None:
     """Refuse (:class:`InputError`) an option's folder (``{"--results": path}``) that can't take files.
 
@@ -38,7 +44,7 @@ def check_folders(folders: dict) -> None:
         folder = Path(folder)
         if folder.exists() and not folder.is_dir():
             raise InputError(f"{option} {folder} is a file, not a folder")
-        existing = next(p for p in (folder, *folder.absolute().parents) if p.exists())
+        existing = _nearest_existing(folder)
         if not existing.is_dir():
             raise InputError(f"{option} {folder}: {existing} is a file, not a folder")
         try:
@@ -84,7 +90,7 @@ def check_room(option: str, folder: Path, protocol: Protocol) -> None:
     file system's free space and this process's file-size limit (``ulimit -f``).
     """
     need = expected_bytes(round(summarize(protocol).duration_s * protocol.sample_rate_Hz))
-    room = room_bytes(next(p for p in (folder, *folder.absolute().parents) if p.exists()))
+    room = room_bytes(_nearest_existing(folder))
     if need > room:
         raise InputError(f"{option} {folder}: not enough room for this run's data ({need / 1e6:.1f} MB needed, "
                          f"{room / 1e6:.1f} MB free or allowed by the file-size limit); free some space first")

@@ -15,6 +15,7 @@ from pathlib import Path
 
 from .. import __version__
 from ..engine.runner import ProgressFn
+from ..engine.guard import held_signals, take_deferred
 from ..engine.session import SessionResult, SessionSetup, run_session
 from ..errors import InputError, RunAborted
 from ..identify.procedure import Identification, StepSamples
@@ -173,13 +174,11 @@ def _identified_subject(ident: Identification, subject_id: str, base: Subject | 
     previous = base.stimulation if base is not None else Stimulation()
     stimulation = replace(previous, frequency_Hz=protocol.stimulation["frequency_Hz"],
                           pulse_width_us=protocol.stimulation["pulse_width_us"])
-    subject = ident.subject(subject_id, stimulation, _provenance(results_path, protocol, ident.fits))
-    return replace(subject, control=base.control if base is not None else {})
+    return ident.subject(subject_id, stimulation, _provenance(results_path, protocol, ident.fits))
 
 
 # What a damaged or crafted session file makes the readers and fits raise.
-DAMAGED_DATA = (ValueError, TypeError, IndexError, KeyError, AttributeError, ZeroDivisionError, ArithmeticError,
-                RecursionError)
+DAMAGED_DATA = (ValueError, TypeError, IndexError, KeyError, ArithmeticError)
 
 
 def _session_subject(path: Path, attrs: dict, subject_id: str | None) -> str:
@@ -244,8 +243,10 @@ def refit_session(results_path: str | Path, subjects_dir: str | Path = "subjects
         subject, has no complete step, or the subject file can't take its values.
     """
     path = Path(results_path)
-    if not path.is_file():
+    if not path.exists():
         raise InputError(f"{path}: no such session file")
+    if not path.is_file():
+        raise InputError(f"{path}: not a regular file (a folder, a FIFO...); give a session file")
     session, protocol, base, calibration = _read_identify_session(path)
     subject_id = _session_subject(path, session.attrs, subject_id)
     try:
@@ -338,13 +339,15 @@ def run_identify(prepared: PreparedIdentify, realtime: bool = False, progress: P
         The run stopped (Ctrl-C, a device fault, a failed fit); stimulation is off and the
         session file, marked ``aborted``, keeps its samples.
     """
+    if prepared.lock is None:                       # (prepared once, run again: lock it again)
+        prepared.lock = lock_subject(prepared.subjects_dir, prepared.subject_id)
     try:
         experiment = IdentifyExperiment(prepared, on_fit)
         result: SessionResult = run_session(prepared.setup(realtime), experiment, progress)
         update = _write_subject(prepared, experiment.subject, result.results_path)
     finally:
-        if prepared.lock is not None:
-            prepared.lock.release()
+        prepared.lock.release()
+        prepared.lock = None
     ident = experiment.ident
     return IdentifyOutcome(subject=update.subject, subject_path=update.path, results_path=result.results_path,
                            fits=ident.fits, alternatives=ident.alternatives, plant=prepared.plant,
@@ -355,23 +358,29 @@ def run_identify(prepared: PreparedIdentify, realtime: bool = False, progress: P
 
 
 def _write_subject(prepared: PreparedIdentify, fitted: Subject, results_path: Path) -> SubjectUpdate:
-    """Merge the session's fit into the subject file (stimulation is off; the session file is closed)."""
+    """Merge the session's fit into the subject file (stimulation is off; the session file is closed).
+
+    No signal interrupts the write (a Ctrl-C after the rename would otherwise be reported as if the
+    file were unchanged); one that arrives meanwhile ends the command once the file is written.
+    """
     refit = f"`fesrun refit {results_path}` writes them once the cause is fixed"
     try:
-        return update_subject_file(inside(prepared.subjects_dir, f"{prepared.subject_id}.yaml"), fitted,
-                                   prepared.existing, results_path, refuse_conflicts=True,
-                                   new_file_max_mA=prepared.person_max_mA,
-                                   new_file_control=prepared.plant.control if prepared.plant is not None else {})
+        with held_signals():
+            update = update_subject_file(inside(prepared.subjects_dir, f"{prepared.subject_id}.yaml"), fitted,
+                                         prepared.existing, results_path, refuse_conflicts=True,
+                                         new_file_max_mA=prepared.person_max_mA,
+                                         new_file_control=prepared.plant.control if prepared.plant is not None else {})
     except SubjectConflict as exc:
         raise SubjectConflict(f"{exc}; {refit}") from None
     except InputError as exc:                       # (after stimulating: not "bad input, nothing stimulated")
         raise RunAborted(f"the session is complete but the subject file could not be written: {exc}; {refit}",
                          str(results_path)) from None
-    except KeyboardInterrupt:
-        raise RunAborted(f"stopped while writing the subject file, which is as it was; the session is complete and "
-                         f"the identified values are in {results_path} (attribute identified_subject); {refit}",
-                         str(results_path)) from None
     except OSError as exc:
         raise RunAborted(f"the session is complete but the subject file could not be written ({exc}); the "
                          f"identified values are in {results_path} (attribute identified_subject); {refit}",
                          str(results_path)) from exc
+    interrupted = take_deferred()
+    if interrupted is not None:
+        raise RunAborted(f"stopped by {interrupted} as the subject file was written: it is written "
+                         f"({update.path}) and the session complete ({results_path})", str(results_path))
+    return update

@@ -290,12 +290,14 @@ def run_trial(prepared: PreparedTrial, realtime: bool = False, progress: Progres
         The run stopped (Ctrl-C, a device fault, a controller error); stimulation is off and the
         session file, marked ``aborted``, keeps its samples.
     """
+    if prepared.lock is None:                           # (prepared once, run again: lock it again)
+        prepared.lock = lock_subject(prepared.subject_path.parent, prepared.subject.id)
     try:
         experiment = TrialExperiment(prepared)
         result = run_session(prepared.setup(realtime), experiment, progress)
     finally:
-        if prepared.lock is not None:
-            prepared.lock.release()
+        prepared.lock.release()
+        prepared.lock = None
     return TrialOutcome(prepared, result.results_path, experiment.summary, experiment.step_metrics,
                         result.clamp_counts, result.stale_marked, experiment.warnings, result.deadlines)
 

@@ -27,7 +27,7 @@ from .names import check_id, inside
 
 try:
     import fcntl
-except ImportError:                             # pragma: no cover - Windows
+except ImportError:                             # pragma: no cover - Windows: no flock, so no lock (README)
     fcntl = None
 
 LOCK_FOLDER = ".locks"
@@ -39,6 +39,8 @@ class SubjectBusy(InputError):
 
 @dataclass
 class _Held:
+    """A lock this process holds: its descriptor (closing it releases the flock) and how many holds share it."""
+
     fd: int
     count: int
 
@@ -130,11 +132,15 @@ def lock_subject(subjects_dir: str | Path, subject_id: str) -> SubjectLock:
         if fcntl is not None:
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except OSError:
+            except BlockingIOError:             # EWOULDBLOCK: another process holds it
                 holder = _holder_text(fd)
                 os.close(fd)
                 raise SubjectBusy(f"subject {subject_id} is in use by {holder}; one command at a time may "
                                   f"stimulate or write a subject") from None
+            except OSError as exc:              # ENOLCK (some network shares)...: not a holder, a file system
+                os.close(fd)
+                raise InputError(f"can't lock {path} ({exc.strerror or exc}): this file system does not take "
+                                 f"file locks; keep the subjects folder on a local disk") from None
         if _still_named(fd, path):
             break
         os.close(fd)                                # removed or replaced meanwhile: lock the file now named so

@@ -29,13 +29,13 @@ import yaml
 from ..errors import InputError, SubjectFileError
 from ..models.subject import Stimulation, Subject
 from .names import check_id
-from .subjects import load_subject, save_subject, subject_to_dict
+from .subjects import PULSE_KEYS, load_subject, save_subject, subject_text, subject_to_dict
 
 # What a fit writes: whole sections, and the recruitment and pulse-train values of `stimulation`.
 PHYSIOLOGY = ("knee", "activation", "fatigue")
-RECRUITMENT = ("threshold_mA", "saturation_mA", "threshold_rule_mA", "saturation_rule_mA", "frequency_Hz",
-               "pulse_width_us")
-PULSE_TRAIN = (("stimulation", "frequency_Hz"), ("stimulation", "pulse_width_us"))
+PULSE_TRAIN_KEYS = tuple(key.name for key in PULSE_KEYS)        # frequency_Hz, pulse_width_us
+RECRUITMENT = ("threshold_mA", "saturation_mA", "threshold_rule_mA", "saturation_rule_mA", *PULSE_TRAIN_KEYS)
+PULSE_TRAIN = tuple(("stimulation", name) for name in PULSE_TRAIN_KEYS)
 
 
 class SubjectConflict(InputError):
@@ -56,13 +56,15 @@ class SubjectUpdate:
     """What writing the subject file did."""
 
     path: Path
-    subject: Subject
+    subject: Subject                # as written (its warnings at the file's lines)
     changes: list[Change] = field(default_factory=list)
-    kept_previous: bool = False
 
 
 def _leaves(subject: Subject | None) -> dict[tuple, Any]:
-    """The physiology values of ``subject``, by (section, name), as its file holds them (7 digits)."""
+    """The physiology values of ``subject``, by (section, name), as its file holds them (7 digits).
+
+    Flat, so that the three versions of a merge compare value by value.
+    """
     if subject is None:
         return {}
     d = subject_to_dict(subject)
@@ -113,7 +115,8 @@ def update_subject_file(path: str | Path, fitted: Subject, base: Subject | None,
     """
     path = Path(path)
     subject_id = check_id(fitted.id)
-    kept = f"the fitted values are in {results_path} (attribute identified_subject)"
+    kept = (f"the fitted values are in {results_path} (attribute identified_subject: take only its fitted values, "
+            f"not its recorded limit and gains)")
     if path.is_file():
         try:
             theirs = load_subject(path, require_model=False)
@@ -131,9 +134,13 @@ def update_subject_file(path: str | Path, fitted: Subject, base: Subject | None,
                          control=new_file_control or {}, description=fitted.description)
 
     b, o, t = _leaves(base), _leaves(fitted), _leaves(theirs)
-    changed = sorted(p for p in set(b) | set(o) if o.get(p) != b.get(p))
+    # What the session gives and its base didn't have so; a value the session has none of (an optional
+    # one no fit makes, such as knee.c4) is never removed.
+    changed = sorted(p for p in o if o[p] != b.get(p))
     if refuse_conflicts:
         clashes = [p for p in changed if t.get(p) != b.get(p) and t.get(p) != o.get(p)]
+        # a pulse train edited on disk meanwhile: the session's values are of the other one
+        clashes += [p for p in PULSE_TRAIN if t.get(p) != b.get(p) and t.get(p) != o.get(p) and p not in clashes]
         if clashes:
             raise SubjectConflict(f"{path} changed while the session ran ({', '.join(map(_where, clashes))} differ "
                                   f"from the version it started from); nothing was written; {kept}")
@@ -150,15 +157,15 @@ def update_subject_file(path: str | Path, fitted: Subject, base: Subject | None,
 
     merged = deepcopy(subject_to_dict(theirs))
     for section, name in changed:
-        target = merged.setdefault(section, {})
-        if o.get((section, name)) is None:
-            target.pop(name, None)
-        else:
-            target[name] = o[(section, name)]
+        merged.setdefault(section, {})[name] = o[(section, name)]
     merged["identification"] = _merged_identification(theirs.identification, fitted.identification)
-    text = yaml.safe_dump(merged, sort_keys=False, default_flow_style=False, width=100)
-    subject = load_subject(path, require_model=False, text=text)   # the merged file must be valid as a whole
-    existed = path.is_file()
+    try:        # the merged file must be valid as a whole; read as it will be written (its warnings' lines)
+        subject = load_subject(path, require_model=False,
+                               text=yaml.safe_dump(merged, sort_keys=False, default_flow_style=False, width=100))
+        subject = load_subject(path, require_model=False, text=subject_text(subject))
+    except SubjectFileError as exc:
+        raise SubjectConflict(f"the merged subject file would not be valid ({exc}); nothing was written; "
+                              f"{kept}") from None
     save_subject(subject, path, history_dir)
     changes = [Change(_where(p), t.get(p), o.get(p)) for p in changed if t.get(p) != o.get(p)]
-    return SubjectUpdate(path, subject, changes, existed)
+    return SubjectUpdate(path, subject, changes)

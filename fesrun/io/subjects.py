@@ -298,7 +298,9 @@ def subject_to_dict(subject: Subject) -> dict:
         out["knee"] = {k: _sig(v) for k, v in asdict(subject.knee).items() if v is not None}
     if subject.Ta is not None:
         out["activation"] = {"Ta": _sig(subject.Ta)}
-    out["stimulation"] = {k: _sig(v) for k, v in asdict(subject.stimulation).items() if v is not None}
+    # (the person's limit as they gave it: rounding could raise it, 69.99999999 -> 70)
+    out["stimulation"] = {k: float(v) if k == "max_mA" else _sig(v)
+                          for k, v in asdict(subject.stimulation).items() if v is not None}
     if subject.fatigue is not None:
         out["fatigue"] = {k: _sig(v) for k, v in asdict(subject.fatigue).items()}
     if subject.control:

@@ -7,7 +7,8 @@ PHASE is where this process signals itself, so that the signal lands exactly the
 * ``prepare`` -- while the protocol is read, before anything is opened;
 * ``run`` -- during the first step, after 150 samples;
 * ``fit`` -- when the first step's fit begins (stimulation is on between steps' trains);
-* ``write`` -- when the subject file is about to be replaced (the session is complete).
+* ``write`` -- when the subject file is about to be replaced (the session is complete); with KILL,
+  inside the atomic write, its temporary file written and not yet renamed.
 
 SIGNAL is INT, TERM or KILL. The stimulator and the store are traced into EVENTS_FILE as in
 ``tests/killable_run.py``.
@@ -23,6 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from killable_run import trace  # noqa: E402
 
 import fesrun.experiments.identify as identify  # noqa: E402
+import fesrun.io.atomic as atomic  # noqa: E402
 import fesrun.identify.procedure as procedure  # noqa: E402
 import fesrun.io.subjects as subjects  # noqa: E402
 from fesrun.cli import main  # noqa: E402
@@ -57,13 +59,17 @@ def at_phase(phase: str, name: str) -> None:
             signal_self(name)
             return add_step(self, *args, **kwargs)
         procedure.Identification.add_step = signalled_add_step
+    elif phase == "write" and name == "KILL":
+        # killed inside fesrun's own atomic write: the new text whole in its temporary file, fsynced,
+        # not yet renamed over the subject file (the only os.replace of the session's end)
+        def killed_replace(src, dst):
+            signal_self(name)
+        atomic.os.replace = killed_replace
     elif phase == "write":
         write = subjects.write_atomic
 
         def signalled_write(path, data, *args, **kwargs):
             if Path(path).suffix == ".yaml" and "history" not in Path(path).parts:
-                if name == "KILL":               # the new text in its temporary file, not yet renamed
-                    Path(path).with_name(f".{Path(path).name}.killed.tmp").write_text(str(data))
                 signal_self(name)
             return write(path, data, *args, **kwargs)
         subjects.write_atomic = signalled_write

@@ -42,7 +42,6 @@ class Case:
     first_line: str                     # regular expression for the message after "error: "
     setup: Callable[[Path], None] | None = None
     exit_code: int = 2
-    may_change: tuple = ()              # files the command may legitimately rewrite
 
 
 def write(path: Path, text: str | bytes) -> Path:
@@ -317,13 +316,16 @@ CASES = [
                                             r"it is with --subject P2", set_attr("subject_id", "P2")),
     Case("refit-id-newline", refit(), r"the session's subject id 'P1\\n' must start", set_attr("subject_id", "P1\n")),
     Case("refit-subject-option-mismatch", refit("--subject", "P2"), r"is a session of subject 'P1', not 'P2'"),
-    Case("refit-folder-mismatch", refit(path="elsewhere/placeholder"), r"elsewhere/.*is a session of subject 'P1' but "
-                                                                       r"lies in a folder named 'elsewhere'", None),
+    Case("refit-folder-mismatch", lambda lab: ["refit", f"elsewhere/{session_file(lab).name}", "--subjects",
+                                               "subjects"],
+         r"elsewhere/.*is a session of subject 'P1' but lies in a folder named 'elsewhere'", session_in_other_folder),
     Case("refit-no-complete-step", refit(), r"no complete step to fit .* nothing was written", no_complete_step),
     Case("refit-truncated", refit(), r"not a readable fesrun session file", truncated_session),
     Case("refit-garbage", refit(), r"not a readable fesrun session file", garbage_session),
     Case("refit-missing-file", refit(path="results/P1/none.h5"), r"results/P1/none\.h5: no such session file"),
-    Case("refit-fifo", refit(path="results/P1/x.h5"), r"results/P1/x\.h5: no such session file", fifo("results/P1/x.h5")),
+    Case("refit-fifo", refit(path="results/P1/x.h5"), r"results/P1/x\.h5: not a regular file",
+         fifo("results/P1/x.h5")),
+    Case("refit-folder", refit(path="results/P1"), r"results/P1: not a regular file"),
     Case("refit-trial-session", refit(), r"not an identification session \(kind = 'trial-pd'\)",
          set_attr("kind", "trial-pd")),
     Case("refit-damaged-calibration", refit(), r"the session's recorded settings are damaged",
@@ -350,16 +352,6 @@ CASES = [
     Case("refit-subject-file-invalid", refit(), r"subjects/P1\.yaml:\d+: .* the subject file is not valid now",
          subject_text(lambda t: t.replace("max_mA: 80", "max_mA: -1"))),
 ]
-
-
-def _refit_folder_mismatch_args(lab: Path) -> list:
-    session_in_other_folder(lab)
-    return ["refit", f"elsewhere/{session_file(lab).name}", "--subjects", "subjects"]
-
-
-for _i, _case in enumerate(CASES):
-    if _case.name == "refit-folder-mismatch":
-        CASES[_i] = Case(_case.name, _refit_folder_mismatch_args, _case.first_line)
 
 
 @pytest.fixture(scope="module")
@@ -404,7 +396,7 @@ def run_case(lab: Path, case: Case, stimulation: list):
     assert re.search(case.first_line, first[len("error: "):]), (case.first_line, first)
     if case.exit_code == 2:
         assert stimulation == [], "bad input must stimulate nothing"
-    lost = lost_or_changed(before, checksums(lab), case.may_change)
+    lost = lost_or_changed(before, checksums(lab))
     assert not lost, f"lost or changed: {lost}"
     return result
 

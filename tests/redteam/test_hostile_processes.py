@@ -20,6 +20,8 @@ import h5py
 import numpy as np
 import pytest
 
+from fesrun.io.subjects import load_subject
+
 from redteam_lab import checksums, lost_or_changed, make_template
 
 HERE = Path(__file__).resolve().parent
@@ -128,8 +130,10 @@ PHASES = [
     ("run", "HUP", 1, "error: stopped by SIGHUP; stimulation is off and the samples are kept in", True, "aborted"),
     ("fit", "INT", 1, "error: stopped by Ctrl-C; stimulation is off and the samples are kept in", True, "aborted"),
     ("fit", "TERM", 1, "error: stopped by SIGTERM; stimulation is off and the samples are kept in", True, "aborted"),
-    ("write", "INT", 1, "error: stopped while writing the subject file, which is as it was", True, "complete"),
-    ("write", "TERM", 1, "error: stopped while writing the subject file, which is as it was", True, "complete"),
+    # while the subject file is written: the write completes (whole), then the command stops
+    ("write", "INT", 1, "error: stopped by Ctrl-C as the subject file was written: it is written", True, "complete"),
+    ("write", "TERM", 1, "error: stopped by SIGTERM as the subject file was written: it is written", True,
+     "complete"),
     ("write", "KILL", -9, None, True, "complete"),
 ]
 
@@ -154,8 +158,9 @@ def test_a_signal_at_any_phase_stops_stimulation_first_and_loses_nothing(templat
         log = events.read_text().splitlines() if events.exists() else []
         assert ("start" in log) == stimulated, (case, log)
         if stimulated and name != "KILL":
-            assert log.index("stop") > log.index("start"), log
             assert not [e for e in log if e.startswith("set_pulses_after_stop")], log
+            finish = next(i for i, e in enumerate(log) if e.startswith("finish "))
+            assert "stop" in log[log.index("start"):finish], ("stimulation stopped before the file closed", log)
         sessions = sorted((lab / "results" / "P1").glob("*_identify.h5"))
         new = [p for p in sessions if p.relative_to(lab).as_posix() not in before]
         if status is None:
@@ -164,10 +169,17 @@ def test_a_signal_at_any_phase_stops_stimulation_first_and_loses_nothing(templat
             (path,) = new
             with h5py.File(path, "r") as f:
                 assert f.attrs["status"] == status, case
-        # the subject file is the old one, byte for byte (the session's fit is in its file)
-        assert not lost_or_changed(before, checksums(lab)), case
+        after = checksums(lab)
+        if phase == "write" and name != "KILL":
+            # the write completed: the new file is whole (it loads) and the old one is in the history
+            assert load_subject(lab / "subjects" / "P1.yaml").id == "P1"
+            kept = [name for name in after if name.startswith("subjects/history/P1/")]
+            assert [after[name] for name in kept] == [before["subjects/P1.yaml"]], (case, kept)
+            assert not lost_or_changed(before, after, may_change=("subjects/P1.yaml",)), case
+        else:       # the subject file is the old one, byte for byte (the session's fit is in its file)
+            assert not lost_or_changed(before, after), case
         if name == "KILL":
-            assert list((lab / "subjects").glob(".P1.yaml.*.tmp")), "the temporary file a kill leaves"
+            assert list((lab / "subjects").glob(".P1.yaml.*.tmp")), "the temporary file fesrun's write left"
 
 
 # --- a disk that fills up during a run ------------------------------------------------------------
