@@ -116,23 +116,23 @@ def guarded_run(rig: Rig, store: SessionStore) -> Iterator[None]:
     global runs_started
     runs_started += 1
     aborted = False
-    try:
-        with sigterm_as_interrupt():
+    with sigterm_as_interrupt():                        # (outermost: no moment with SIGTERM's default, "die")
+        try:
             yield
-    except BaseException as exc:
-        aborted = True
-        with held_signals():
-            rig.stop()                                  # first, whatever happened (stimulation before the rest)
-            reason = stop_reason(exc)
-            kept = _close_aborted(rig, store, reason)
-            if isinstance(exc, (KeyboardInterrupt, FesrunError, OSError)):
-                raise RunAborted(f"{reason}; stimulation is off and {kept}", str(store.path)) from exc
-            raise
-    finally:
-        with held_signals():
-            try:
-                rig.stop()                              # (again: a second Ctrl-C may have cut the first one off)
-            finally:
-                rig.close()                             # (a real rig frees its port)
-        if aborted:
-            take_deferred()                             # (already stopping: a second Ctrl-C adds nothing)
+        except BaseException as exc:
+            aborted = True
+            with held_signals():
+                rig.stop()                              # first, whatever happened (stimulation before the rest)
+                reason = stop_reason(exc)
+                kept = _close_aborted(rig, store, reason)
+                if isinstance(exc, (KeyboardInterrupt, FesrunError, OSError)):
+                    raise RunAborted(f"{reason}; stimulation is off and {kept}", str(store.path)) from exc
+                raise
+        finally:
+            with held_signals():
+                try:
+                    rig.stop()                          # (again: a second Ctrl-C may have cut the first one off)
+                finally:
+                    rig.close()                         # (a real rig frees its port)
+            if aborted:
+                take_deferred()                         # (already stopping: a second Ctrl-C adds nothing)
