@@ -469,7 +469,13 @@ def report_stats(
     else:
         rows, notes = collect_sessions(results)
     conditions = tuple(c.strip() for c in compare.split(","))
-    paired = pair(rows, conditions, metric, protocol)
+    try:
+        paired = pair(rows, conditions, metric, protocol)
+    except InputError as exc:
+        if not notes:
+            raise
+        # (what was left out may be why: say so in the one line)
+        raise InputError(f"{exc} ({len(notes)} session file(s) left out; the first: {notes[0]})") from None
     paired.notes[:0] = notes
     result = run_compare(paired, alpha, test)
     if csv_out is not None:

@@ -333,7 +333,10 @@ CASES = [
     Case("refit-protocol-bomb", refit(), r":\d+: ", set_attr("protocol_text", BILLION_LAUGHS)),
     # -- damaged session files for the commands that read them -------------------------------------
     Case("stats-truncated-session", lambda lab: ["report", "stats", "--compare", "fc,pd", "--metric", "rms_deg",
-                                                 "--results", "results"], r"unknown condition 'fc'", truncated_session),
+                                                 "--results", "results"],
+         r"unknown condition 'fc'.*\(1 session file\(s\) left out; the first: .*not readable or damaged",
+         lambda lab: (truncated_session(lab), shutil.copy(session_file(lab), lab / "results" / "P1" /
+                                                          "2020-01-01T00-00-00_trial-pd.h5"))),
     Case("figures-truncated-session", lambda lab: ["report", "figures", "P1", "--results", "results"],
          r"no figure could be drawn from the sessions in results/P1: .*not readable", truncated_session),
     Case("export-truncated-session", lambda lab: ["report", "export", "P1", "--results", "results"],
