@@ -502,12 +502,8 @@ def report_figures(
     check_id(subject)
     if not (results / subject).is_dir():
         raise InputError(f"no sessions of {subject!r} in {results / subject}")
-    import warnings
     from .analysis.figures import FigureWarning
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", FigureWarning)
-        paths = subject_figures(results, subject, out)
-    problems = [str(w.message) for w in caught if issubclass(w.category, FigureWarning)]
+    paths, problems = _with_warnings(FigureWarning, subject_figures, results, subject, out)
     if not paths:
         raise InputError(f"no figure could be drawn from the sessions in {results / subject}"
                          + (f": {problems[0]}" if problems else ""))
@@ -532,9 +528,23 @@ def report_export(
     from .analysis.report import export
     from .io.names import check_id
     check_id(subject)
-    paths = export(results, subject, fmt, session, out)
+    from .analysis.report import ExportWarning
+    paths, problems = _with_warnings(ExportWarning, export, results, subject, fmt, session, out)
+    if not paths:
+        raise InputError(f"nothing exported from {results / subject}" + (f": {problems[0]}" if problems else ""))
+    for problem in problems:
+        console.print(f"[yellow]warning:[/] {escape(problem)}")
     for path in paths:
         console.print(escape(str(path)))
+
+
+def _with_warnings(category: type, fn, *args):
+    """Return ``fn(*args)`` and the messages of the ``category`` warnings it gave (to print as warnings)."""
+    import warnings
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", category)
+        result = fn(*args)
+    return result, [str(w.message) for w in caught if issubclass(w.category, category)]
 
 
 def _version(value: bool) -> None:

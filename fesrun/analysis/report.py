@@ -11,10 +11,12 @@ condition are averaged before the paired test, as the source averaged its five t
 from __future__ import annotations
 
 import csv
+import errno
 import functools
 import io
 import json
 import math
+import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -356,6 +358,15 @@ def _sessions(results_dir: Path, subject_id: str, session: str | None) -> list[P
     return paths
 
 
+class ExportWarning(UserWarning):
+    """A session left out of an export (one that a running session is writing)."""
+
+
+def _being_written(exc: OSError) -> bool:
+    """True if h5py refused a file because another process holds its HDF5 file lock (a session running)."""
+    return exc.errno in (errno.EAGAIN, errno.EWOULDBLOCK) or "unable to lock file" in str(exc).lower()
+
+
 def export(results_dir: str | Path, subject_id: str, fmt: str, session: str | None = None,
            out_dir: str | Path | None = None) -> list[Path]:
     """Export a subject's sessions (or one) to MATLAB ``.mat`` or CSV files; return what was written.
@@ -379,7 +390,12 @@ def export(results_dir: str | Path, subject_id: str, fmt: str, session: str | No
     for path in sessions:
         try:
             data = open_session(path)
-        except (OSError, KeyError, ValueError) as exc:
+        except OSError as exc:
+            if session is None and _being_written(exc):
+                warnings.warn(f"{path}: a running session is writing it; left out", ExportWarning)
+                continue
+            raise InputError(f"{path}: not a readable fesrun session file ({exc})") from None
+        except (KeyError, ValueError) as exc:
             raise InputError(f"{path}: not a readable fesrun session file ({exc})") from None
         if fmt == "mat":
             written.append(_export_mat(data, inside(out, f"{path.stem}.mat")))

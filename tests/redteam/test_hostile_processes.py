@@ -214,3 +214,20 @@ def test_a_full_disk_stops_stimulation_and_keeps_every_flushed_sample(lab):
         assert sum(int(g.attrs["n_samples"]) for g in steps[:-1]) > 10_000
     assert not lost_or_changed(before, checksums(lab)), "the subject file and the rest are untouched"
     assert not (lab / "subjects" / "history").exists()
+
+
+def test_an_export_during_a_running_identification_leaves_that_session_out(lab):
+    holder = fesrun(lab, *identify_args("long", "--realtime"))
+    try:
+        deadline = time.monotonic() + 60
+        while len(list((lab / "results" / "P1").glob("*_identify.h5"))) < 2:
+            assert holder.poll() is None and time.monotonic() < deadline, finished(holder)
+            time.sleep(0.05)
+        time.sleep(0.5)
+        code, out = finished(fesrun(lab, "report", "export", "P1", "--results", "results", "--format", "csv"))
+    finally:
+        holder.send_signal(signal.SIGINT)
+        finished(holder)
+    assert code == 0 and "Traceback" not in out, out
+    assert "warning:" in out and "a running session is writing it; left out" in " ".join(out.split())
+    assert list((lab / "results" / "P1" / "export").glob("*_attrs.json"))          # the recorded one
