@@ -2,8 +2,9 @@
 
 A :class:`PtyEmulator` opens a pseudo-terminal, gives its device end's path (:attr:`port`) to the
 host, and in a thread of its own reads what the host sends, hands it to a device model and writes
-the answers back, on the wall clock (:func:`time.monotonic`). The device model is a ScienceMode2
-state machine (:class:`fesrun.devices.rehastim2_device.RehaStim2Device`).
+the answers back, on the wall clock (:func:`time.monotonic`). The device models are state machines
+of the protocols: the RehaStim2's ScienceMode2 (:mod:`fesrun.devices.rehastim2_device`) and
+fesrun's board protocol (:mod:`fesrun.devices.board_device`).
 """
 
 from __future__ import annotations
@@ -13,26 +14,46 @@ import select
 import threading
 import time
 import tty
+from dataclasses import dataclass
+from typing import Callable
 
+from . import board
 from . import sciencemode2 as sm2
 from .rehastim2_device import RehaStim2Device
+
+
+@dataclass(frozen=True)
+class WireFormat:
+    """How a device's packets are framed: a parser of the host's bytes and an encoder of its answers."""
+
+    parser: Callable[[], object]
+    encode: Callable[[object], bytes]
+
+
+SCIENCEMODE2 = WireFormat(sm2.FrameParser, sm2.encode_frame)
+BOARD = WireFormat(board.BoardParser, board.encode_packet)
 
 TICK_s = 0.002                  # how often the device's own timing (Init repeats, watchdog) is applied
 
 
 class PtyEmulator:
-    """A RehaStim2 on a pseudo-terminal, until :meth:`close`."""
+    """A device model (by default a RehaStim2) on a pseudo-terminal, until :meth:`close`.
 
-    def __init__(self, device: RehaStim2Device | None = None, clock=time.monotonic):
-        self.device = device or RehaStim2Device()
+    ``device`` has ``receive(packet_or_bad_frame, now_s) -> packets`` and ``tick(now_s) -> packets``.
+    """
+
+    def __init__(self, device=None, wire: WireFormat = SCIENCEMODE2, clock=time.monotonic):
+        self.device = device if device is not None else RehaStim2Device()
+        self.wire = wire
         self.clock = clock
         # the emulator works the master end; the host opens the slave end's path (:attr:`port`)
         self._master, self._slave = os.openpty()
         tty.setraw(self._master)
         tty.setraw(self._slave)
         self.port = os.ttyname(self._slave)
-        self.outgoing = lambda packet: [packet]     # fault injection: what becomes of each answer
-        self._parser = sm2.FrameParser()
+        # fault injection: what becomes of each answer -- packets, or ("raw", bytes) for damaged ones
+        self.outgoing = lambda packet: [packet]
+        self._parser = wire.parser()
         self._stop = threading.Event()
         self.lock = threading.Lock()            # held while the device model changes (tests read it under it)
         self._thread = threading.Thread(target=self._run, name=f"emulated rehastim2 {self.port}", daemon=True)
@@ -53,8 +74,10 @@ class PtyEmulator:
                         out += self.device.receive(item, now)
                 out += self.device.tick(now)
             for packet in (p for answer in out for p in self.outgoing(answer)):
+                # (a fault filter may return ("raw", bytes): bytes that go on the wire as they are)
+                raw = packet[1] if isinstance(packet, tuple) else self.wire.encode(packet)
                 try:
-                    os.write(self._master, sm2.encode_frame(packet))
+                    os.write(self._master, raw)
                 except OSError:
                     return
 
@@ -63,7 +86,7 @@ class PtyEmulator:
         with self.lock:
             out = event(self.device, self.clock())
         for packet in out:
-            os.write(self._master, sm2.encode_frame(packet))
+            os.write(self._master, self.wire.encode(packet))
 
     def close(self) -> None:
         """Stop the device's thread and close the pseudo-terminal."""
