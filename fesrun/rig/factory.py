@@ -8,11 +8,11 @@ edit of the experiments.
 
 from __future__ import annotations
 
-from . import sim
+from . import serial, sim
 from .interfaces import Rig, check_rig
 from .kinds import RigDescription, RigInputs, RigKind
 
-RIG_KINDS: dict[str, RigKind] = {kind.name: kind for kind in (sim.KIND,)}
+RIG_KINDS: dict[str, RigKind] = {kind.name: kind for kind in (sim.KIND, serial.KIND)}
 
 
 def open_rig(description: RigDescription, inputs: RigInputs) -> Rig:

@@ -1,0 +1,98 @@
+"""The serial rig's description: a RehaStim2 and a sensor board on their ports (``kind: serial`` in a rig file).
+
+Example (``rigs/rehastim2.yaml``)::
+
+    kind: serial
+    stimulator: {driver: rehastim2, port: /dev/ttyUSB0, channel: 1}
+    sensors:
+      driver: board
+      port: /dev/ttyACM0
+      encoder_counts_per_rev: 4096
+      encoder_zero_counts: 0
+      load_cell: {N_per_unit: 0.01, offset: 0, moment_arm_m: 0.30}
+    ceiling_mA: 100
+    slew_mA_per_s: 2000
+
+Nested sections are checked key by key with ``file:line`` errors like every other file.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import ClassVar
+
+from ..actuators import QUADRICEPS
+from ..devices import sciencemode2 as sm2
+from ..io.yamlio import check_mapping
+from ..settings import Key
+
+STIMULATOR_KEYS = (
+    Key("driver", "str", required=True, choices=("rehastim2",), help="the stimulator's driver"),
+    Key("port", "str", required=True, help="its serial port (a device path or a pyserial URL)"),
+    Key("channel", "int", default=1, lo=1, hi=sm2.N_CHANNELS, help="the channel of the quadriceps electrodes"),
+)
+LOAD_CELL_KEYS = (
+    Key("N_per_unit", "number", required=True, help="load-cell force per raw unit, N"),
+    Key("offset", "number", default=0.0, help="raw reading at zero force"),
+    Key("moment_arm_m", "number", required=True, lo=0.01, hi=2.0, help="knee axis to the load cell, m"),
+)
+SENSOR_KEYS = (
+    Key("driver", "str", required=True, choices=("board",), help="the sensor board's driver (docs/board-protocol.md)"),
+    Key("port", "str", required=True, help="its serial port"),
+    Key("encoder_counts_per_rev", "int", required=True, lo=4, help="encoder counts per revolution"),
+    Key("encoder_zero_counts", "int", default=0, help="encoder count at full extension"),
+    Key("load_cell", "mapping", required=True, help="N_per_unit, offset, moment_arm_m"),
+    Key("stale_ms", "number", default=50.0, lo=1.0, hi=1000.0, help="no new sample for this long stops the run, ms"),
+)
+SERIAL_RIG_KEYS = (
+    Key("stimulator", "mapping", required=True, help="driver: rehastim2, port, channel"),
+    Key("sensors", "mapping", required=True, help="driver: board, port, encoder_counts_per_rev, load_cell"),
+    Key("ceiling_mA", "number", default=100.0, lo=0.0, lo_open=True, hi=float(sm2.MAX_CURRENT_mA),
+        help="the rig's absolute current ceiling, mA (whatever a participant's limit)"),
+    Key("slew_mA_per_s", "number", default=2000.0, lo=1.0, hi=1e6, help="fastest current rise, mA/s"),
+)
+
+
+@dataclass(frozen=True)
+class SerialRigConfig:
+    """A rig of real devices on serial ports (see the module docstring); its fields are the file's."""
+
+    stimulator_port: str
+    sensors_port: str
+    counts_per_rev: int
+    N_per_unit: float
+    lever_m: float
+    quadriceps_channel: int = 1
+    zero_counts: int = 0
+    load_cell_offset: float = 0.0
+    stale_ms: float = 50.0
+    ceiling_mA: float = 100.0
+    slew_mA_per_s: float = 2000.0
+    current_resolution_mA: float = float(sm2.CURRENT_RESOLUTION_mA)   # the RehaStim2's 2 mA steps
+    kind: ClassVar[str] = "serial"
+
+    @property
+    def actuators(self) -> dict:
+        """The actuators it offers: the quadriceps, on its stimulator channel."""
+        return {QUADRICEPS.name: self.quadriceps_channel}
+
+    def as_dict(self) -> dict:
+        """The description as the session file records it."""
+        return {"kind": self.kind, **asdict(self)}
+
+
+def make_serial_description(doc, values: dict) -> SerialRigConfig:
+    """Return the serial rig's description from its checked top-level settings; check its sections."""
+    stimulator = check_mapping(doc, ("stimulator",), values["stimulator"], list(STIMULATOR_KEYS))
+    sensors = check_mapping(doc, ("sensors",), values["sensors"], list(SENSOR_KEYS))
+    load_cell = check_mapping(doc, ("sensors", "load_cell"), sensors["load_cell"], list(LOAD_CELL_KEYS))
+    if load_cell["N_per_unit"] == 0:
+        doc.fail(("sensors", "load_cell", "N_per_unit"), "sensors.load_cell.N_per_unit = 0: every force would read 0")
+    if stimulator["port"] == sensors["port"]:
+        doc.fail(("sensors", "port"), f"sensors.port = {sensors['port']!r} is the stimulator's port too")
+    return SerialRigConfig(stimulator_port=stimulator["port"], sensors_port=sensors["port"],
+                           counts_per_rev=sensors["encoder_counts_per_rev"], N_per_unit=load_cell["N_per_unit"],
+                           lever_m=load_cell["moment_arm_m"], quadriceps_channel=stimulator["channel"],
+                           zero_counts=sensors["encoder_zero_counts"], load_cell_offset=load_cell["offset"],
+                           stale_ms=sensors["stale_ms"], ceiling_mA=values["ceiling_mA"],
+                           slew_mA_per_s=values["slew_mA_per_s"])

@@ -1,0 +1,68 @@
+"""The serial rig through its real drivers against the emulated lab (devices on pseudo-terminals, a plant behind)."""
+
+from __future__ import annotations
+
+import pytest
+
+from fesrun.errors import RigConfigError
+from fesrun.io.rigs import load_rig_description
+from fesrun.io.subjects import find_virtual_subject, load_subject
+from fesrun.rig.emulated_lab import EmulatedLab
+from fesrun.rig.kinds import RigInputs
+from fesrun.rig.safety import StimulationLimits
+from fesrun.rig.serial import check_serial_rig, open_serial_rig
+
+
+@pytest.fixture
+def lab():
+    with EmulatedLab(load_subject(find_virtual_subject("P1"))) as emulated:
+        yield emulated
+
+
+@pytest.fixture
+def rig_file(lab, tmp_path):
+    path = tmp_path / "rig.yaml"
+    path.write_text(lab.rig_file())
+    return path
+
+
+def test_rig_check_handshakes_reads_the_sensors_and_never_stimulates(lab, rig_file):
+    found = check_serial_rig(load_rig_description(rig_file), seconds=0.3)
+    assert found.stimulator_mode == "start" and found.samples >= 20
+    assert found.board.startswith("protocol 1")
+    assert found.knee_deg[0] == pytest.approx(found.knee_deg[1], abs=0.5)   # the relaxed leg, at rest
+    with lab.stimulator.lock:
+        device = lab.stimulator.device
+        assert not [e for _, e in device.log if "stimulating" in e or "InitChannelListMode" in e], device.log
+
+
+def test_a_run_on_the_serial_rig_stimulates_the_plant_behind_the_emulators(lab, rig_file):
+    rig = open_serial_rig(load_rig_description(rig_file),
+                          RigInputs(StimulationLimits(max_mA=60.0, slew_mA_per_s=2000.0), seed=1, realtime=True))
+    try:
+        rig.start(35.0, 400.0)
+        before = rig.sensors.read().encoder_counts
+        t = 0.0
+        for _ in range(150):                            # 1.5 s at 100 Hz, 50 mA
+            rig.actuators["quadriceps"].send(50.0)
+            t += 0.01
+            rig.clock.wait_until(t)
+            reading = rig.sensors.read()
+        assert reading.encoder_counts < before - 50      # the knee extended (counts fall with extension)
+    finally:
+        rig.close()
+    with lab.stimulator.lock:
+        assert not lab.stimulator.device.stimulating     # closing stopped it
+
+
+@pytest.mark.parametrize("change, message", [
+    (lambda t: t.replace("driver: rehastim2", "driver: rehastim9"), r"stimulator\.driver = 'rehastim9' is not one"),
+    (lambda t: t.replace("N_per_unit: 0.01", "N_per_unit: 0"), r"N_per_unit = 0: every force would read 0"),
+    (lambda t: t.replace("  encoder_counts_per_rev: 4096\n", ""), r"sensors\.encoder_counts_per_rev is missing"),
+    (lambda t: t + "ceiling_mA: 200\n", r"ceiling_mA = 200 is outside"),
+])
+def test_a_bad_serial_rig_file_is_refused_at_its_line(lab, tmp_path, change, message):
+    path = tmp_path / "rig.yaml"
+    path.write_text(change(lab.rig_file()))
+    with pytest.raises(RigConfigError, match=rf"{path}:\d+: .*{message}"):
+        load_rig_description(path)
