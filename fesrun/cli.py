@@ -425,6 +425,61 @@ def controller_settings_cmd(
                                            "file (control: {pd: {...}}) or with --set KEY=VALUE."))
 
 
+rig_app = typer.Typer(help="Real rigs: check one's devices; emulate one on pseudo-terminals.", no_args_is_help=True)
+app.add_typer(rig_app, name="rig")
+
+
+@rig_app.command("check", help=(
+    "Open a rig's devices, handshake, read its sensors for a while and close -- never stimulating.\n\n"
+    "For a `kind: serial` rig file: the RehaStim2 answers its Init and reports its mode, the sensor board "
+    "says HELLO (its encoder's resolution is checked against the file) and streams; prints the knee angle "
+    "and load-cell force it read and any lost or damaged frames. No stimulation command is sent.\n\n"
+    "Exit codes: 0 the rig answers, 1 a device failed, 2 a bad rig file."))
+def rig_check(
+    file: Annotated[Path, typer.Argument(help="Rig description YAML (kind: serial).")],
+    seconds: Annotated[float, typer.Option(min=0.1, max=60.0, help="How long to read the sensors, s.")] = 1.0,
+) -> None:
+    """Check a rig's devices without stimulating."""
+    from .io.rigs import load_rig_description
+    from .rig.serial import check_serial_rig
+    description = load_rig_description(file)
+    if description.kind != "serial":
+        raise InputError(f"{file}: a {description.kind} rig has no devices to check (only kind: serial)")
+    found = check_serial_rig(description, seconds)
+    console.print(f"[green]ok[/]: stimulator in {found.stimulator_mode} mode; sensor board {escape(found.board)}")
+    console.print(f"{found.samples} samples in {seconds:g} s: knee {found.knee_deg[0]:.1f} to {found.knee_deg[1]:.1f} "
+                  f"deg, force {found.force_N[0]:.1f} to {found.force_N[1]:.1f} N; lost {found.counts['lost']}, "
+                  f"duplicated {found.counts['duplicate']}, damaged {found.counts['bad_frames']}")
+
+
+@rig_app.command("emulate", help=(
+    "Emulate a serial rig on pseudo-terminals: a RehaStim2 and a sensor board, a virtual participant behind them.\n\n"
+    "Prints each device's pseudo-terminal and writes a rig file naming them (--rig-file), so that another "
+    "terminal can run `fesrun rig check`, `fesrun trial ... --rig FILE` through the real drivers. The plant is "
+    "the simulated rig's, in wall-clock time. Runs until Ctrl-C. SIMULATED: nothing here is a person."))
+def rig_emulate(
+    plant: Annotated[Path, typer.Option(help="Plant file of the virtual participant (e.g. subjects/virtual/P1.yaml).")],
+    rig_file: Annotated[Path, typer.Option("--rig-file", help="Where to write the rig file of the emulated ports.")] =
+    Path("emulated-rig.yaml"),
+    seconds: Annotated[Optional[float], typer.Option(help="Stop after this long, s (default: at Ctrl-C).")] = None,
+) -> None:
+    """Emulate a serial rig."""
+    import time
+    from .io.atomic import write_atomic
+    from .io.subjects import load_subject
+    from .rig.emulated_lab import EmulatedLab
+    subject = load_subject(plant, require_model=True)
+    with EmulatedLab(subject) as lab:
+        write_atomic(rig_file, lab.rig_file())
+        console.print(f"stimulator (RehaStim2): [bold]{lab.stimulator.port}[/]")
+        console.print(f"sensor board: [bold]{lab.board.port}[/]")
+        console.print(f"rig file: [bold]{escape(str(rig_file))}[/] -- SIMULATED participant {escape(subject.id)}; "
+                      f"Ctrl-C ends the emulation")
+        end = None if seconds is None else time.monotonic() + seconds
+        while end is None or time.monotonic() < end:
+            time.sleep(0.1)
+
+
 report_app = typer.Typer(help="Statistics over trials, figures of sessions, exports to CSV and MATLAB.",
                          no_args_is_help=True)
 app.add_typer(report_app, name="report")
