@@ -125,7 +125,8 @@ def _report_identify(outcome, compare_with_plant: bool = False) -> None:
     from .analysis.plant_comparison import compare
     from .display import changes_table
     _print_stale(outcome.stale_marked)
-    title = simulated_title("Identified parameters", outcome.plant.id if outcome.plant is not None else None)
+    title = simulated_title("Identified parameters", outcome.plant.id if outcome.plant is not None else None,
+                            emulated=outcome.simulated)
     console.print(fits_table(outcome.fits, outcome.alternatives, title))
     for fit in outcome.fits.values():
         for warning in fit.warnings:
@@ -356,7 +357,7 @@ def _trial(controller: str, subject: str, protocol: Path | None, plant: Path | N
         return
     _print_stale(outcome.stale_marked)
     rig = outcome.prepared.rig
-    title = simulated_title("Trial metrics", rig.plant.id if rig.simulated else None)
+    title = simulated_title("Trial metrics", rig.plant.id if rig.simulated else None, emulated=outcome.simulated)
     console.print(trial_table(outcome.step_metrics, outcome.deadlines, title))
     for warning in outcome.warnings:
         console.print(f"[yellow]warning:[/] {escape(warning)}")

@@ -21,9 +21,11 @@ GROUP_TITLES = {
 }
 
 
-def simulated_title(title: str, plant_id: str | None) -> str:
-    """A table's title, marked SIMULATED when a virtual participant (``plant_id``) gave its figures."""
-    return title if plant_id is None else f"{title} -- SIMULATED: virtual participant {plant_id}, not a person"
+def simulated_title(title: str, plant_id: str | None, emulated: bool = False) -> str:
+    """A table's title, marked SIMULATED when a virtual participant (``plant_id``) or an emulated rig gave its figures."""
+    if plant_id is not None:
+        return f"{title} -- SIMULATED: virtual participant {plant_id}, not a person"
+    return f"{title} -- SIMULATED: an emulated rig, not a person" if emulated else title
 
 
 def fits_table(fits: dict[str, FitResult], alternatives: dict[str, FitResult] | None = None,

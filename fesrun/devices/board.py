@@ -59,6 +59,7 @@ class Feature(IntFlag):
     """What a board has (HELLO)."""
 
     MOTOR = 0x01
+    EMULATED = 0x80             # no hardware: an emulator; fesrun marks every session on it SIMULATED
 
 
 # --- framing --------------------------------------------------------------------------------------

@@ -26,6 +26,7 @@ class BoardDevice:
     read_sensors: Callable[[float], tuple[int, int]] = lambda now_s: (0, 0)
     counts_per_rev: int = 4096
     has_motor: bool = False
+    emulated: bool = True                       # a model of a board is an emulator: HELLO says so
     rate_Hz: int = 0                            # 0: not streaming
     motor_current_mA: int = 0
     motor_enabled: bool = False
@@ -41,8 +42,9 @@ class BoardDevice:
         if isinstance(item, board.BadBoardFrame):
             return []
         if item.kind == Kind.HELLO_REQUEST:
-            hello = board.Hello(board.PROTOCOL_VERSION, FIRMWARE_VERSION, self.counts_per_rev,
-                                board.Feature.MOTOR if self.has_motor else board.Feature(0))
+            features = (board.Feature.MOTOR if self.has_motor else board.Feature(0)) | \
+                (board.Feature.EMULATED if self.emulated else board.Feature(0))
+            hello = board.Hello(board.PROTOCOL_VERSION, FIRMWARE_VERSION, self.counts_per_rev, features)
             return [self._own(Kind.HELLO, hello.payload())]
         result = 0
         if item.kind == Kind.START_STREAM:

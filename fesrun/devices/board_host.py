@@ -72,6 +72,11 @@ class BoardSensors:
         first = self._wait(lambda p: p.kind == Kind.SAMPLE, "a first sample")
         self._take(board.Sample.parse(first.payload), first.seq, self.clock())
 
+    @property
+    def emulated(self) -> bool:
+        """True when the board said it is an emulator (its HELLO's EMULATED feature): no person is on the rig."""
+        return self.hello is not None and bool(self.hello.features & board.Feature.EMULATED)
+
     def close(self) -> None:
         """Stop the stream (the board switches its motor off with it) and close the port."""
         if self._port is None:

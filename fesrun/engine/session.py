@@ -109,6 +109,7 @@ class SessionResult:
     protocol_time_s: float
     deadlines: dict
     stale_marked: list
+    simulated: bool = True                      # a virtual participant, or an emulated rig: not a person
 
 
 def run_attrs(setup: SessionSetup) -> dict:
@@ -161,8 +162,11 @@ def run_session(setup: SessionSetup, experiment: Experiment, progress: ProgressF
     protocol = setup.protocol
     stim = protocol.stimulation
     rig = open_rig(setup.rig, setup.inputs)
+    # A rig of real drivers whose devices say they are emulators (the board's HELLO) has no person in it.
+    emulated = bool(rig.description.get("emulated"))
     try:
-        attrs = {**setup.attrs, **run_attrs(setup), "calibration": asdict(rig.calibration)}
+        attrs = {**setup.attrs, **run_attrs(setup), "calibration": asdict(rig.calibration), "emulated": emulated}
+        attrs["simulated"] = attrs["simulated"] or emulated
         store = SessionStore.create(setup.results_dir, setup.subject_id, setup.session_kind, attrs)
     except BaseException:
         rig.close()
@@ -189,4 +193,5 @@ def run_session(setup: SessionSetup, experiment: Experiment, progress: ProgressF
     if interrupted is not None:
         raise RunAborted(f"stopped by {interrupted} as the session ended; stimulation is off and the session is "
                          f"complete in {store.path}", str(store.path))
-    return SessionResult(store.path, clamp_counts, protocol_time, deadlines, store.stale_marked)
+    return SessionResult(store.path, clamp_counts, protocol_time, deadlines, store.stale_marked,
+                         setup.simulated or emulated)

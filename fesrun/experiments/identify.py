@@ -53,6 +53,7 @@ class IdentifyOutcome:
     deadlines: dict = field(default_factory=dict)
     changes: list[Change] = field(default_factory=list)   # what the subject file's write changed
     warnings: list[str] = field(default_factory=list)
+    simulated: bool = True                                 # a virtual participant or an emulated rig: not a person
 
 
 @dataclass
@@ -283,7 +284,8 @@ def refit_session(results_path: str | Path, subjects_dir: str | Path = "subjects
         update = update_subject_file(subject_file, fitted, base, path, refuse_conflicts=False)
     return IdentifyOutcome(subject=update.subject, subject_path=update.path, results_path=path, fits=ident.fits,
                            alternatives=ident.alternatives, plant=plant, protocol=protocol, changes=update.changes,
-                           warnings=list(getattr(update.subject, "warnings", ())))
+                           warnings=list(getattr(update.subject, "warnings", ())),
+                           simulated=session.attrs.get("simulated") is not False)
 
 
 class IdentifyExperiment:
@@ -354,7 +356,7 @@ def run_identify(prepared: PreparedIdentify, realtime: bool = False, progress: P
                            protocol=prepared.protocol, stale_marked=result.stale_marked,
                            clamp_counts=result.clamp_counts, protocol_time_s=result.protocol_time_s,
                            deadlines=result.deadlines, changes=update.changes,
-                           warnings=list(getattr(update.subject, "warnings", ())))
+                           warnings=list(getattr(update.subject, "warnings", ())), simulated=result.simulated)
 
 
 def _write_subject(prepared: PreparedIdentify, fitted: Subject, results_path: Path) -> SubjectUpdate:

@@ -87,6 +87,7 @@ class TrialOutcome:
     stale_marked: list = field(default_factory=list)
     warnings: list = field(default_factory=list)
     deadlines: dict = field(default_factory=dict)
+    simulated: bool = True         # a virtual participant or an emulated rig gave these figures, not a person
 
 
 def controller_spec(name: str) -> ControllerSpec:
@@ -299,7 +300,8 @@ def run_trial(prepared: PreparedTrial, realtime: bool = False, progress: Progres
         prepared.lock.release()
         prepared.lock = None
     return TrialOutcome(prepared, result.results_path, experiment.summary, experiment.step_metrics,
-                        result.clamp_counts, result.stale_marked, experiment.warnings, result.deadlines)
+                        result.clamp_counts, result.stale_marked, experiment.warnings, result.deadlines,
+                        result.simulated)
 
 
 def json_summary(outcome: TrialOutcome) -> dict:
@@ -307,7 +309,7 @@ def json_summary(outcome: TrialOutcome) -> dict:
     p = outcome.prepared
     return {"subject": p.subject.id, "controller": p.controller, "protocol": p.protocol.name,
             "results_file": str(outcome.results_path), "seed": p.seed,
-            "plant": p.plant.id if p.plant is not None else None, "simulated": p.rig.simulated,
+            "plant": p.plant.id if p.plant is not None else None, "simulated": outcome.simulated,
             **outcome.metrics, "deadlines": outcome.deadlines, "settings": p.settings, "steps": outcome.step_metrics,
             "clamp_counts": outcome.clamp_counts, "warnings": outcome.warnings}
 

@@ -105,7 +105,7 @@ def open_serial_rig(description: SerialRigConfig, inputs: RigInputs) -> SerialRi
                      calibration=calibration,
                      actuators={name: StimulationChannel(name, stimulator, channel)
                                 for name, channel in description.actuators.items()},
-                     description=description.as_dict(), ports=(device, sensors))
+                     description={**description.as_dict(), "emulated": sensors.emulated}, ports=(device, sensors))
 
 
 @dataclass

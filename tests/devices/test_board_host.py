@@ -42,7 +42,8 @@ def read_for(sensors: BoardSensors, seconds: float):
 
 
 def test_the_board_says_hello_and_streams_calibrated_readings(emulator, sensors):
-    assert sensors.hello == board.Hello(board.PROTOCOL_VERSION, 1, 4096, board.Feature(0))
+    assert sensors.hello == board.Hello(board.PROTOCOL_VERSION, 1, 4096, board.Feature.EMULATED)
+    assert sensors.emulated                             # the model says it is one: sessions on it read SIMULATED
     time.sleep(0.05)
     readings = read_for(sensors, 0.3)
     assert all(r.force_N == pytest.approx((2000 - 1500.0) * 0.01) for r in readings)

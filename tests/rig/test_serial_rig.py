@@ -66,3 +66,25 @@ def test_a_bad_serial_rig_file_is_refused_at_its_line(lab, tmp_path, change, mes
     path.write_text(change(lab.rig_file()))
     with pytest.raises(RigConfigError, match=rf"{path}:\d+: .*{message}"):
         load_rig_description(path)
+
+
+def test_a_trial_on_the_emulated_lab_reads_as_simulated(lab, rig_file, tmp_path):
+    """Real drivers, but the board says it is an emulator: the session and the table say SIMULATED."""
+    import shutil
+    from typer.testing import CliRunner
+    from fesrun.cli import app
+    from fesrun.io.store import list_sessions, open_session
+    subjects = tmp_path / "subjects"
+    subjects.mkdir()
+    shutil.copy(find_virtual_subject("P1"), subjects / "P1.yaml")
+    protocol = tmp_path / "trial.yaml"
+    protocol.write_text("name: short\nsample_rate_Hz: 100\nstimulation: {channel: 1, frequency_Hz: 35, "
+                        "pulse_width_us: 400, max_mA: 80}\nsteps:\n  - closed_loop: {name: regulation, duration_s: 1.5, "
+                        "set_points: [[0, 0], [0.5, 20]], transient_s: [0.5, 1], ssrms_s: [1, 1.5]}\n")
+    result = CliRunner().invoke(app, ["trial", "pd", "P1", "--rig", str(rig_file), "--subjects", str(subjects),
+                                      "--results", str(tmp_path / "results"), "--protocol", str(protocol)])
+    assert result.exit_code == 0, result.output
+    assert "SIMULATED: an emulated rig, not a person" in " ".join(result.output.split())
+    (path,) = list_sessions(tmp_path / "results", "P1")
+    attrs = open_session(path).attrs
+    assert attrs["simulated"] is True and attrs["emulated"] is True and attrs["rig"]["kind"] == "serial"
