@@ -129,6 +129,7 @@ class RehaStim2Device:
         return ack, sm2.ack_data(Result.OK)
 
     def _stop_channel_list(self, data: bytes, now_s: float):
+        self.log.append((now_s, "StopChannelListMode received"))
         self._stop(now_s, "StopChannelListMode")
         self.mode, self.settings = Mode.START, None
         return Command.STOP_CHANNEL_LIST_MODE_ACK, sm2.ack_data(Result.OK)

@@ -122,17 +122,26 @@ def guarded_run(rig: Rig, store: SessionStore) -> Iterator[None]:
         except BaseException as exc:
             aborted = True
             with held_signals():
-                rig.stop()                              # first, whatever happened (stimulation before the rest)
+                try:
+                    rig.stop()                          # first, whatever happened (stimulation before the rest)
+                    state = "stimulation is off"
+                except Exception as failure:            # a device that can't confirm its stop (a lost link)
+                    state = (f"stimulation could NOT be confirmed off ({failure}): check the participant and the "
+                             f"stimulator")
                 reason = stop_reason(exc)
-                kept = _close_aborted(rig, store, reason)
+                kept = _close_aborted(rig, store, f"{reason}; {state}" if state != "stimulation is off" else reason)
                 if isinstance(exc, (KeyboardInterrupt, FesrunError, OSError)):
-                    raise RunAborted(f"{reason}; stimulation is off and {kept}", str(store.path)) from exc
+                    raise RunAborted(f"{reason}; {state} and {kept}", str(store.path)) from exc
                 raise
         finally:
             with held_signals():
-                try:
-                    rig.stop()                          # (again: a second Ctrl-C may have cut the first one off)
-                finally:
-                    rig.close()                         # (a real rig frees its port)
+                failures = []
+                for action in (rig.stop, rig.close):    # (stop again: a second Ctrl-C may have cut the first off)
+                    try:
+                        action()
+                    except Exception as failure:
+                        failures.append(failure)
             if aborted:
                 take_deferred()                         # (already stopping: a second Ctrl-C adds nothing)
+            elif failures:
+                raise failures[0]                       # (a clean run whose devices fail to stop or close)

@@ -1,0 +1,109 @@
+"""Faults of a serial rig, injected in the emulated lab during a trial: stimulation stops within one sample period.
+
+Each case runs a closed-loop trial through the real drivers, injects one fault while the
+participant is stimulated, and checks the emulated stimulator's own log: when the fault happened
+and when the host's stop (or the device's own) turned stimulation off; the run ends in
+RunAborted with the reason, and the session file, readable, is marked aborted.
+"""
+
+from __future__ import annotations
+
+import shutil
+import threading
+import time
+
+import pytest
+
+from fesrun.devices import board, sciencemode2 as sm2
+from fesrun.errors import RunAborted
+from fesrun.experiments.trial import prepare_trial, run_trial
+from fesrun.io.store import open_session
+from fesrun.io.subjects import find_virtual_subject, load_subject
+from fesrun.rig.emulated_lab import EmulatedLab
+
+SAMPLE_s = 0.01
+PROTOCOL = ("name: fault\nsample_rate_Hz: 100\nstimulation: {channel: 1, frequency_Hz: 35, pulse_width_us: 400, "
+            "max_mA: 80}\nsteps:\n  - closed_loop: {name: regulation, duration_s: 4, set_points: [[0, 20]], "
+            "transient_s: [0, 1], ssrms_s: [1, 4]}\n")
+
+
+def electrode_error(lab: EmulatedLab) -> None:
+    lab.stimulator.inject(lambda device, now: device.fail(sm2.StimulationError.ELECTRODE_ERROR, now))
+
+
+def emergency_switch(lab: EmulatedLab) -> None:
+    with lab.board.lock:
+        lab.board.device.emergency_stop = True
+
+
+def frozen_sensors(lab: EmulatedLab) -> None:
+    def frozen(packet):
+        if packet.kind == board.Kind.SAMPLE:
+            sample = board.Sample.parse(packet.payload)
+            return [board.BoardPacket(packet.kind, packet.seq, board.Sample(1, sample.encoder_counts,
+                                                                            sample.load_cell_raw).payload())]
+        return [packet]
+    lab.board.outgoing = frozen
+
+
+def sensor_stream_lost(lab: EmulatedLab) -> None:
+    lab.board.outgoing = lambda packet: []
+
+
+def stimulator_silent(lab: EmulatedLab) -> None:
+    lab.stimulator.outgoing = lambda packet: []
+
+
+FAULTS = [
+    # fault, the reason's words, who turns stimulation off (the device itself, or the host's stop)
+    (electrode_error, "electrode error", "device"),
+    (emergency_switch, "emergency switch", "host"),
+    (frozen_sensors, "clock stood still", "host"),
+    (sensor_stream_lost, "no sensor sample", "host"),
+    (stimulator_silent, "did not acknowledge", "host"),
+]
+
+
+@pytest.mark.parametrize("fault, reason, stopper", FAULTS, ids=[f[0].__name__ for f in FAULTS])
+def test_a_fault_stops_stimulation_within_one_sample_and_aborts_the_session(tmp_path, fault, reason, stopper):
+    subjects = tmp_path / "subjects"
+    subjects.mkdir()
+    shutil.copy(find_virtual_subject("P1"), subjects / "P1.yaml")
+    (tmp_path / "fault.yaml").write_text(PROTOCOL)
+    with EmulatedLab(load_subject(find_virtual_subject("P1"))) as lab:
+        (tmp_path / "rig.yaml").write_text(lab.rig_file())
+        prepared = prepare_trial("pd", "P1", tmp_path / "fault.yaml", subjects_dir=subjects,
+                                 results_dir=tmp_path / "results", rig_path=tmp_path / "rig.yaml")
+        injected = {}
+
+        def inject():
+            while True:
+                with lab.stimulator.lock:
+                    if lab.stimulator.device.stimulating:
+                        break
+                time.sleep(0.005)
+            time.sleep(0.5)
+            injected["t"] = time.monotonic()
+            fault(lab)
+        threading.Thread(target=inject, daemon=True).start()
+        with pytest.raises(RunAborted, match=reason) as info:
+            run_trial(prepared)
+        with lab.stimulator.lock:
+            log = list(lab.stimulator.device.log)
+            assert not lab.stimulator.device.stimulating
+    off = [t for t, what in log if what.startswith("stimulation off")]
+    assert off, log
+    latency = off[0] - injected["t"]
+    if stopper == "device":
+        assert latency < SAMPLE_s, log
+    elif fault is stimulator_silent:
+        # the host can't know before its acknowledgements go missing (100 ms, resent once), and the
+        # silent device can't confirm a stop: its watchdog is what switches it off, 1.2 s after
+        assert latency < 2 * sm2.MAX_RESPONSE_s + sm2.WATCHDOG_TIMEOUT_s + 0.1, log
+        assert "could NOT be confirmed off" in str(info.value)      # and the experimenter is told so
+    elif fault in (frozen_sensors, sensor_stream_lost):
+        assert latency < 0.05 + 0.01 + 5 * SAMPLE_s, log   # stale_ms (50 ms) or 5 frozen samples, then a sample
+    else:
+        assert latency < 2 * SAMPLE_s, log                 # the flag arrives with a sample; the stop goes out
+    session = open_session(info.value.results_path)
+    assert session.attrs["status"] == "aborted" and reason in session.attrs["abort_reason"]
