@@ -11,6 +11,7 @@ refuses them until the prompts that ask for them exist, so that no step silently
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -43,6 +44,32 @@ class WallClock:
             time.sleep(delay)
             return 0.0
         return -delay
+
+
+class AngleLimitedSensors:
+    """The board's sensors, with the rig's knee-angle limits: a reading outside them stops the run.
+
+    A safety layer at the rig's edge, like the current clamp: whatever a controller or a plan does,
+    the knee never stays outside the machine's range (the run stops, stimulation first).
+    """
+
+    def __init__(self, sensors: BoardSensors, calibration: Calibration, limits_deg: tuple[float, float]):
+        self.sensors, self.calibration, self.limits_deg = sensors, calibration, limits_deg
+
+    def read(self):
+        reading = self.sensors.read()
+        knee_deg = math.degrees(self.calibration.knee_rad(reading.encoder_counts))
+        lo, hi = self.limits_deg
+        if not lo <= knee_deg <= hi:
+            raise DeviceError(f"the knee is at {knee_deg:.1f} deg, outside the rig's limits [{lo:g}, {hi:g}] deg")
+        return reading
+
+    def close(self) -> None:
+        self.sensors.close()
+
+    @property
+    def counts(self) -> dict:
+        return self.sensors.counts
 
 
 class ManualFixture:
@@ -101,7 +128,9 @@ def open_serial_rig(description: SerialRigConfig, inputs: RigInputs) -> SerialRi
     stimulator = SafeStimulator(device, limits, clock)
     calibration = Calibration(counts_per_rev=description.counts_per_rev, zero_counts=description.zero_counts,
                               lever_m=description.lever_m)
-    return SerialRig(stimulator=stimulator, sensors=sensors, fixture=ManualFixture(), clock=clock,
+    return SerialRig(stimulator=stimulator,
+                     sensors=AngleLimitedSensors(sensors, calibration, description.knee_limits_deg),
+                     fixture=ManualFixture(), clock=clock,
                      calibration=calibration,
                      actuators={name: StimulationChannel(name, stimulator, channel)
                                 for name, channel in description.actuators.items()},

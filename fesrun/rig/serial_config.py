@@ -50,6 +50,8 @@ SERIAL_RIG_KEYS = (
     Key("ceiling_mA", "number", default=100.0, lo=0.0, lo_open=True, hi=float(sm2.MAX_CURRENT_mA),
         help="the rig's absolute current ceiling, mA (whatever a participant's limit)"),
     Key("slew_mA_per_s", "number", default=2000.0, lo=1.0, hi=1e6, help="fastest current rise, mA/s"),
+    Key("knee_limits_deg", "numbers", default=[-5.0, 120.0], lo=-30.0, hi=180.0, min_items=2,
+        help="the knee angles the rig allows, deg (0 = full extension): outside them the run stops"),
 )
 
 
@@ -68,6 +70,7 @@ class SerialRigConfig:
     stale_ms: float = 50.0
     ceiling_mA: float = 100.0
     slew_mA_per_s: float = 2000.0
+    knee_limits_deg: tuple[float, float] = (-5.0, 120.0)
     current_resolution_mA: float = float(sm2.CURRENT_RESOLUTION_mA)   # the RehaStim2's 2 mA steps
     kind: ClassVar[str] = "serial"
 
@@ -88,6 +91,9 @@ def make_serial_description(doc, values: dict) -> SerialRigConfig:
     load_cell = check_mapping(doc, ("sensors", "load_cell"), sensors["load_cell"], list(LOAD_CELL_KEYS))
     if load_cell["N_per_unit"] == 0:
         doc.fail(("sensors", "load_cell", "N_per_unit"), "sensors.load_cell.N_per_unit = 0: every force would read 0")
+    limits = values["knee_limits_deg"]
+    if len(limits) != 2 or limits[0] >= limits[1]:
+        doc.fail(("knee_limits_deg",), f"knee_limits_deg = {limits} must be [lowest, highest] with lowest < highest")
     if stimulator["port"] == sensors["port"]:
         doc.fail(("sensors", "port"), f"sensors.port = {sensors['port']!r} is the stimulator's port too")
     return SerialRigConfig(stimulator_port=stimulator["port"], sensors_port=sensors["port"],
@@ -95,4 +101,4 @@ def make_serial_description(doc, values: dict) -> SerialRigConfig:
                            lever_m=load_cell["moment_arm_m"], quadriceps_channel=stimulator["channel"],
                            zero_counts=sensors["encoder_zero_counts"], load_cell_offset=load_cell["offset"],
                            stale_ms=sensors["stale_ms"], ceiling_mA=values["ceiling_mA"],
-                           slew_mA_per_s=values["slew_mA_per_s"])
+                           slew_mA_per_s=values["slew_mA_per_s"], knee_limits_deg=(limits[0], limits[1]))

@@ -88,3 +88,33 @@ def test_a_trial_on_the_emulated_lab_reads_as_simulated(lab, rig_file, tmp_path)
     (path,) = list_sessions(tmp_path / "results", "P1")
     attrs = open_session(path).attrs
     assert attrs["simulated"] is True and attrs["emulated"] is True and attrs["rig"]["kind"] == "serial"
+
+
+def test_a_knee_outside_the_rigs_limits_stops_the_run(lab, tmp_path):
+    """A rig file's knee limits are a safety layer: stimulating the knee past them stops it, stimulation first."""
+    from fesrun.errors import DeviceError
+    path = tmp_path / "rig.yaml"
+    path.write_text(lab.rig_file() + "knee_limits_deg: [60, 100]\n")
+    rig = open_serial_rig(load_rig_description(path),
+                          RigInputs(StimulationLimits(max_mA=70.0, slew_mA_per_s=2000.0), seed=1, realtime=True))
+    try:
+        rig.start(35.0, 400.0)
+        t = 0.0
+        with pytest.raises(DeviceError, match=r"outside the rig's limits \[60, 100\] deg"):
+            for _ in range(300):
+                rig.actuators["quadriceps"].send(60.0)
+                t += 0.01
+                rig.clock.wait_until(t)
+                rig.sensors.read()
+    finally:
+        rig.close()
+    with lab.stimulator.lock:
+        assert not lab.stimulator.device.stimulating
+
+
+def test_the_example_rig_file_is_valid():
+    from pathlib import Path
+    description = load_rig_description(Path(__file__).resolve().parents[2] / "rigs" / "rehastim2.yaml")
+    assert description.kind == "serial" and description.stimulator_port == "/dev/ttyUSB0"
+    assert description.counts_per_rev == 4096 and description.lever_m == 0.30
+    assert description.knee_limits_deg == (-5.0, 120.0) and description.current_resolution_mA == 2.0
