@@ -10,8 +10,9 @@ The transport is ``serial.serial_for_url`` (460800 baud, 8 data bits, even parit
 pseudo-terminal or any pyserial URL works. The control loop must never wait on the device (its
 answers take up to 100 ms, typically < 20 ms): :meth:`RehaStim2.set_pulses` sends the update and
 returns; acknowledgements are read by :meth:`RehaStim2.poll` (called by every ``set_pulses``)
-and checked against what is outstanding. An acknowledgement missing after 100 ms makes the driver
-ask GetStimulationMode and resend the update once (§2.3); a second miss, a negative result, a
+and checked against what is outstanding. An acknowledgement lost while the device goes on
+answering is superseded by the next update's; a device silent for 100 ms is asked
+GetStimulationMode and sent the newest update again (§2.3); silence for another 100 ms, a negative result, a
 StimulationError (electrode, emergency switch, module) or a new Init (the device's watchdog fired)
 raises :class:`fesrun.errors.DeviceError`, which stops the run -- stimulation first.
 
@@ -34,7 +35,6 @@ from .sciencemode2 import Command, Mode, Packet, Result
 BAUD = 460800
 KEEPALIVE_s = 0.3               # the longest silence on the link (the device's watchdog: 1.2 s)
 HANDSHAKE_s = 2.0               # waiting for the device's Init (it repeats it every 0.5 s)
-RESENDS = 1                     # resends of an update whose acknowledgement is missing
 
 
 @dataclass
@@ -43,7 +43,6 @@ class _Outstanding:
 
     packet: Packet
     sent_s: float
-    resends: int = 0
 
 
 def main_interval_ms(frequency_Hz: float) -> float:
@@ -84,6 +83,8 @@ class RehaStim2:
     _keepalive: threading.Thread | None = None
     _closing: threading.Event = field(default_factory=threading.Event)
     _fault: str | None = None                   # set by the keep-alive thread; raised by the loop
+    _last_update_ack_s: float = float("-inf")   # when the device last acknowledged an update
+    _suspect_s: float | None = None             # when a silence about updates was first noticed
 
     # -- the link -------------------------------------------------------------------------------
 
@@ -188,17 +189,30 @@ class RehaStim2:
         for packet in self._read():
             self._handle(packet)
         now = self.clock()
-        for number, pending in list(self._outstanding.items()):
-            if now - pending.sent_s <= self.response_timeout_s:
-                continue
-            if pending.resends >= RESENDS:
-                raise DeviceError(f"the stimulator did not acknowledge command {pending.packet.command} twice "
-                                  f"within {self.response_timeout_s * 1e3:.0f} ms: link lost?")
-            del self._outstanding[number]       # (§2.3: ask its mode, then send it again)
-            self._send(Packet(self._next_number(), Command.GET_STIMULATION_MODE, b""), expect_ack=True)
-            again = Packet(self._next_number(), pending.packet.command, pending.packet.data)
-            self._send(again, expect_ack=True, resends=pending.resends + 1)
-            self.log.append((now, f"resent command {pending.packet.command} (no acknowledgement)"))
+        overdue = sorted((p for p in self._outstanding.values() if now - p.sent_s > self.response_timeout_s),
+                         key=lambda p: p.sent_s)
+        if not overdue:
+            return
+        if self._last_update_ack_s > overdue[0].sent_s:
+            # The device answers updates (a later one was acknowledged): these answers were lost on the
+            # wire. An update is superseded by the newer ones; any other command is sent again.
+            for pending in overdue:
+                del self._outstanding[pending.packet.number]
+                if pending.packet.command != Command.START_CHANNEL_LIST_MODE:
+                    self._send(Packet(self._next_number(), pending.packet.command, pending.packet.data), True)
+            return
+        if self._suspect_s is None:
+            # Silence for 100 ms (§2.3): ask its mode and send the newest state again, once.
+            self._suspect_s = now
+            latest = overdue[-1]
+            for pending in overdue:
+                del self._outstanding[pending.packet.number]
+            self._send(Packet(self._next_number(), Command.GET_STIMULATION_MODE, b""), expect_ack=False)
+            self._send(Packet(self._next_number(), latest.packet.command, latest.packet.data), expect_ack=True)
+            self.log.append((now, f"resent command {latest.packet.command} (no acknowledgement)"))
+        elif now - self._suspect_s > self.response_timeout_s:
+            raise DeviceError(f"the stimulator did not acknowledge command {overdue[-1].packet.command} twice "
+                              f"within {self.response_timeout_s * 1e3:.0f} ms: link lost?")
 
     def _handle(self, packet: Packet) -> None:
         command = packet.command
@@ -216,11 +230,18 @@ class RehaStim2:
             raise DeviceError(f"the stimulator did not know command {packet.data[:1].hex()}")
         pending = self._outstanding.pop(packet.number, None)
         if pending is None:
-            return                              # an answer to a command already given up on
+            return                              # an answer to a command already given up on (or a probe's)
         result = sm2.ack_result(packet.data)
         if result != Result.OK:
             name = Result(result).name if result in Result._value2member_map_ else str(result)
             raise DeviceError(f"the stimulator refused command {pending.packet.command}: {name} ({result})")
+        if pending.packet.command == Command.START_CHANNEL_LIST_MODE:
+            # The device holds this update's values: the older updates' answers no longer matter, and
+            # the link is known to carry updates both ways.
+            self._last_update_ack_s, self._suspect_s = self.clock(), None
+            for number, older in list(self._outstanding.items()):
+                if older.packet.command == Command.START_CHANNEL_LIST_MODE and older.sent_s <= pending.sent_s:
+                    del self._outstanding[number]
 
     # -- helpers --------------------------------------------------------------------------------
 
@@ -234,7 +255,7 @@ class RehaStim2:
             self._number = (self._number + 1) % 256
         return number
 
-    def _send(self, packet: Packet, expect_ack: bool, resends: int = 0) -> None:
+    def _send(self, packet: Packet, expect_ack: bool) -> None:
         frame = sm2.encode_frame(packet)
         with self._write_lock:
             try:
@@ -243,7 +264,7 @@ class RehaStim2:
                 raise DeviceError(f"writing to the stimulator failed: {exc}") from None
             self._last_sent_s = self.clock()
         if expect_ack:
-            self._outstanding[packet.number] = _Outstanding(packet, self._last_sent_s, resends)
+            self._outstanding[packet.number] = _Outstanding(packet, self._last_sent_s)
 
     def _read(self) -> list[Packet]:
         try:

@@ -54,6 +54,28 @@ def stimulator_silent(lab: EmulatedLab) -> None:
     lab.stimulator.outgoing = lambda packet: []
 
 
+def negative_acknowledgement(lab: EmulatedLab) -> None:
+    def refuse(packet):
+        if packet.command == sm2.Command.START_CHANNEL_LIST_MODE_ACK:
+            return [sm2.Packet(packet.number, packet.command, sm2.ack_data(sm2.Result.PARAMETER_ERROR))]
+        return [packet]
+    lab.stimulator.outgoing = refuse
+
+
+def corrupted_acknowledgements(lab: EmulatedLab) -> None:
+    def corrupt(packet):
+        if packet.command == sm2.Command.START_CHANNEL_LIST_MODE_ACK:
+            wire = bytearray(sm2.encode_frame(packet))
+            wire[-2] ^= 0x01                            # the CRC no longer matches
+            return [("raw", bytes(wire))]
+        return [packet]
+    lab.stimulator.outgoing = corrupt
+
+
+def stimulator_unplugged(lab: EmulatedLab) -> None:
+    lab.stimulator.close()                              # the cable out: the port goes away
+
+
 FAULTS = [
     # fault, the reason's words, who turns stimulation off (the device itself, or the host's stop)
     (electrode_error, "electrode error", "device"),
@@ -61,6 +83,9 @@ FAULTS = [
     (frozen_sensors, "clock stood still", "host"),
     (sensor_stream_lost, "no sensor sample", "host"),
     (stimulator_silent, "did not acknowledge", "host"),
+    (negative_acknowledgement, "refused command 32: PARAMETER_ERROR", "host"),
+    (corrupted_acknowledgements, "did not acknowledge command 32 twice", "host"),
+    (stimulator_unplugged, "the stimulator failed", "nobody"),
 ]
 
 
@@ -90,7 +115,15 @@ def test_a_fault_stops_stimulation_within_one_sample_and_aborts_the_session(tmp_
             run_trial(prepared)
         with lab.stimulator.lock:
             log = list(lab.stimulator.device.log)
-            assert not lab.stimulator.device.stimulating
+            still_on = lab.stimulator.device.stimulating
+    session = open_session(info.value.results_path)
+    assert session.attrs["status"] == "aborted" and reason in session.attrs["abort_reason"]
+    if stopper == "nobody":
+        # no link: no stop can be sent or confirmed (a real device's watchdog ends it within 1.2 s; the
+        # emulator stopped with its port), and the run says so
+        assert "could NOT be confirmed off" in str(info.value)
+        return
+    assert not still_on, log
     off = [t for t, what in log if what.startswith("stimulation off")]
     assert off, log
     latency = off[0] - injected["t"]
@@ -101,9 +134,34 @@ def test_a_fault_stops_stimulation_within_one_sample_and_aborts_the_session(tmp_
         # silent device can't confirm a stop: its watchdog is what switches it off, 1.2 s after
         assert latency < 2 * sm2.MAX_RESPONSE_s + sm2.WATCHDOG_TIMEOUT_s + 0.1, log
         assert "could NOT be confirmed off" in str(info.value)      # and the experimenter is told so
+    elif fault is corrupted_acknowledgements:
+        assert latency < 2 * sm2.MAX_RESPONSE_s + 3 * SAMPLE_s, log   # two missed acknowledgements, then the stop
     elif fault in (frozen_sensors, sensor_stream_lost):
         assert latency < 0.05 + 0.01 + 5 * SAMPLE_s, log   # stale_ms (50 ms) or 5 frozen samples, then a sample
     else:
         assert latency < 2 * SAMPLE_s, log                 # the flag arrives with a sample; the stop goes out
-    session = open_session(info.value.results_path)
-    assert session.attrs["status"] == "aborted" and reason in session.attrs["abort_reason"]
+
+
+def test_an_occasional_lost_acknowledgement_is_resent_and_the_run_completes(tmp_path):
+    """One acknowledgement in ten lost: the driver asks the device's mode, resends, and the trial goes on."""
+    subjects = tmp_path / "subjects"
+    subjects.mkdir()
+    shutil.copy(find_virtual_subject("P1"), subjects / "P1.yaml")
+    (tmp_path / "short.yaml").write_text(PROTOCOL.replace("duration_s: 4", "duration_s: 2")
+                                         .replace("ssrms_s: [1, 4]", "ssrms_s: [1, 2]"))
+    with EmulatedLab(load_subject(find_virtual_subject("P1"))) as lab:
+        (tmp_path / "rig.yaml").write_text(lab.rig_file())
+        count = {"n": 0}
+
+        def lossy(packet):
+            if packet.command == sm2.Command.START_CHANNEL_LIST_MODE_ACK:
+                count["n"] += 1
+                if count["n"] % 10 == 0:
+                    return []
+            return [packet]
+        lab.stimulator.outgoing = lossy
+        prepared = prepare_trial("pd", "P1", tmp_path / "short.yaml", subjects_dir=subjects,
+                                 results_dir=tmp_path / "results", rig_path=tmp_path / "rig.yaml")
+        outcome = run_trial(prepared)
+    assert open_session(outcome.results_path).attrs["status"] == "complete"
+    assert count["n"] >= 100                            # every sample's update was answered (or resent)
