@@ -12,7 +12,8 @@ One sample of the loop, in this order:
 Any exception, Ctrl-C or SIGTERM stops stimulation *first*, then the session is marked aborted and
 its samples are kept. A realtime run that misses its deadline ``max_late_samples`` times in a row
 stops the same way. Every sample records how late it started (``late_ms``: the previous sample's
-work overran its interval by that much) and a closed-loop one how long the controller's whole
+work overran its interval by that much), the loop's wall-clock period (``period_ms``: its jitter
+is the difference from the sample interval) and a closed-loop one how long the controller's whole
 update took (``control_ms``).
 """
 from __future__ import annotations
@@ -61,6 +62,8 @@ class Runner:
         self.max_late_samples = max_late_samples
         self._lock_rad = math.nan
         self.late_s = 0.0           # how late the next sample starts (the last wait's overrun), s
+        self.period_s = math.nan    # wall-clock time between the last two sample starts, s
+        self._wall_s: float | None = None
 
     def run_step(self, step: Step, plan: StepPlan, link: ControlLink | None = None) -> StepRecord:
         """Execute one step's plan and return its record (also streamed to the store).
@@ -77,6 +80,8 @@ class Runner:
         extra = link.columns() if plan.closed_loop else {}
         record = StepRecord(group=step.group, attrs=attrs, capacity=plan.n, extra=extra)
         self.store.begin_step(record, self.rig.calibration)
+        # a step's first sample has no period (the time before it isn't the loop's); the next counts from it
+        self.period_s, self._wall_s = math.nan, time.monotonic()
         try:
             if plan.closed_loop:
                 self._closed_loop(step, plan, record, link)
@@ -119,7 +124,8 @@ class Runner:
             command = currents[k]
             applied = send(command)
             append(t, command, applied, CLAMP_CODES[safety.last_clamp], reading.encoder_counts, reading.force_N,
-                   math.degrees(lock), segments[k], phases[k], self.late_s * 1e3)
+                   math.degrees(lock), segments[k], phases[k], self.late_s * 1e3,
+                   self.period_s * 1e3)
             end_sample(k, t)
 
     def _set_disturbance(self, torque_Nm: float) -> None:
@@ -207,7 +213,7 @@ class Runner:
             for col, value in zip(est_cols, ctrl.estimates()):
                 col[i] = value
             append(t, current, got, CLAMP_CODES[stim_safety.last_clamp], reading.encoder_counts, reading.force_N,
-                   math.nan, segments[k], 0, self.late_s * 1e3)
+                   math.nan, segments[k], 0, self.late_s * 1e3, self.period_s * 1e3)
             end_sample(k, t)
         self._set_disturbance(0.0)
         self._hang_weight(0.0)
@@ -234,6 +240,9 @@ class _SampleEnd:
             raise DeviceError(f"writing the results file failed: {r.store.error}")
         lateness = r.rig.clock.wait_until(t + dt)
         r.late_s = lateness
+        wall = time.monotonic()             # (the next sample starts now: its period since the last start)
+        r.period_s = wall - r._wall_s if r._wall_s is not None else math.nan
+        r._wall_s = wall
         if lateness > dt:
             self.late_streak += 1
             if self.late_streak >= r.max_late_samples:

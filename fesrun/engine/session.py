@@ -143,11 +143,21 @@ def _short_switch_interval() -> Iterator[None]:
         sys.setswitchinterval(previous)
 
 
-def deadline_summary(late_ms: list[np.ndarray]) -> dict:
-    """Return ``{missed, late_p99_ms}`` from every step's ``late_ms`` column."""
+def deadline_summary(late_ms: list[np.ndarray], period_ms: list[np.ndarray] | None = None,
+                     dt_ms: float | None = None) -> dict:
+    """Return ``{missed, late_p99_ms, jitter_p99_ms}`` from every step's ``late_ms`` and ``period_ms``.
+
+    The jitter is how far the loop's wall-clock period strays from the sample interval ``dt_ms``
+    (meaningful on a rig paced by the wall clock; as fast as it goes, the period is the work's).
+    """
     late = np.concatenate(late_ms) if late_ms else np.zeros(0)
-    return {"missed": int(np.count_nonzero(late > 0.0)),
-            "late_p99_ms": float(np.percentile(late, 99)) if late.size else 0.0}
+    out = {"missed": int(np.count_nonzero(late > 0.0)),
+           "late_p99_ms": float(np.percentile(late, 99)) if late.size else 0.0}
+    if period_ms is not None and dt_ms is not None:
+        periods = np.concatenate(period_ms) if period_ms else np.zeros(0)
+        periods = periods[np.isfinite(periods)]
+        out["jitter_p99_ms"] = float(np.percentile(np.abs(periods - dt_ms), 99)) if periods.size else 0.0
+    return out
 
 
 def run_session(setup: SessionSetup, experiment: Experiment, progress: ProgressFn | None = None) -> SessionResult:
@@ -173,15 +183,17 @@ def run_session(setup: SessionSetup, experiment: Experiment, progress: ProgressF
         raise
     runner = Runner(rig, store, protocol.sample_rate_Hz, progress=progress)
     late: list[np.ndarray] = []
+    periods: list[np.ndarray] = []
     with guarded_run(rig, store), _short_switch_interval():
         rig.start(stim["frequency_Hz"], stim["pulse_width_us"])
         for step in protocol.steps:
             plan = experiment.plan(step)
             record = runner.run_step(step, plan, experiment.link(step, plan, rig))
             late.append(np.array(record.view()["late_ms"], dtype=float))
+            periods.append(np.array(record.view()["period_ms"], dtype=float))
             experiment.after_step(step, plan, record, rig, store)
         rig.stop()
-        deadlines = deadline_summary(late)
+        deadlines = deadline_summary(late, periods, protocol.dt_s * 1e3)
         store.set_attrs(deadlines=deadlines)
         experiment.finish(rig, store)
     with held_signals():                        # a Ctrl-C now must not leave the finished session "running"

@@ -7,6 +7,7 @@ written again, so the two need no lock (an int read under the GIL is atomic).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -22,6 +23,8 @@ COLUMNS: dict[str, tuple] = {
     "lock_knee_deg": (np.float32, "deg", "angle the arm was locked at; NaN when free"),
     "segment": (np.int16, "", "train/hold/drop index within the step; -1 none"),
     "phase": (np.int8, "", "index into the step's phase_names attribute"),
+    "period_ms": (np.float32, "ms", "wall-clock time from the previous sample's start to this one's (the loop's "
+                                    "period: its jitter is the difference from the sample interval); NaN first"),
     "late_ms": (np.float32, "ms", "how late this sample started: the previous sample's work overran its "
                                   "interval by this much (0: on time)"),
 }
@@ -72,7 +75,7 @@ class StepRecord:
         return {**COLUMNS, **self.extra}
 
     def append(self, t_s, command_mA, applied_mA, clamp, encoder_counts, force_N, lock_knee_deg, segment, phase,
-               late_ms=0.0):
+               late_ms=0.0, period_ms=math.nan):
         """Add one sample (called once per sample by the control loop)."""
         i = self.filled
         if i >= self.capacity:
@@ -88,6 +91,7 @@ class StepRecord:
         c["segment"][i] = segment
         c["phase"][i] = phase
         c["late_ms"][i] = late_ms
+        c["period_ms"][i] = period_ms
         self.filled = i + 1
 
     def _grow(self):

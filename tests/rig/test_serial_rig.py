@@ -118,3 +118,29 @@ def test_the_example_rig_file_is_valid():
     assert description.kind == "serial" and description.stimulator_port == "/dev/ttyUSB0"
     assert description.counts_per_rev == 4096 and description.lever_m == 0.30
     assert description.knee_limits_deg == (-5.0, 120.0) and description.current_resolution_mA == 2.0
+
+
+def test_every_sample_records_the_loops_wall_clock_period(lab, rig_file, tmp_path):
+    """period_ms: NaN for a step's first sample, then the wall-clock time between sample starts (sums to the step)."""
+    import math
+    import shutil
+    import numpy as np
+    from fesrun.experiments.trial import prepare_trial, run_trial
+    from fesrun.io.store import open_session
+    subjects = tmp_path / "subjects"
+    subjects.mkdir()
+    shutil.copy(find_virtual_subject("P1"), subjects / "P1.yaml")
+    protocol = tmp_path / "trial.yaml"
+    protocol.write_text("name: short\nsample_rate_Hz: 100\nstimulation: {channel: 1, frequency_Hz: 35, "
+                        "pulse_width_us: 400, max_mA: 80}\nsteps:\n  - closed_loop: {name: regulation, duration_s: 1, "
+                        "set_points: [[0, 10]], transient_s: [0, 0.5], ssrms_s: [0.5, 1]}\n")
+    prepared = prepare_trial("pd", "P1", protocol, subjects_dir=subjects, results_dir=tmp_path / "results",
+                             rig_path=rig_file)
+    outcome = run_trial(prepared)
+    (step,) = open_session(outcome.results_path).steps.values()
+    period = step.columns["period_ms"]
+    assert math.isnan(period[0]) and np.all(period[1:] > 0)
+    # the periods add up to the step's own span on the wall clock (its t_s, the rig's wall clock)
+    t = step.columns["t_s"]
+    assert np.sum(period[1:]) == pytest.approx((t[-1] - t[0]) * 1e3, rel=0.05)
+    assert "jitter_p99_ms" in outcome.deadlines
