@@ -39,8 +39,9 @@ class _Commands(TyperGroup):
     input or an unusable file or folder (nothing stimulated), or after an identification a subject
     file that can't take its fit (kept in the session file). fesrun's own errors
     (:class:`FesrunError`) and the file system's (:class:`OSError`) never show a traceback; any other
-    exception is a bug in fesrun and shows its traceback with a request to report it. SIGTERM is
-    Ctrl-C for the whole command, so it too ends through here (a run stops stimulation first).
+    exception is a bug in fesrun and shows its traceback with a request to report it. SIGTERM, SIGHUP
+    and SIGQUIT are Ctrl-C for the whole command, so they too end through here (a run stops
+    stimulation first).
     """
 
     def invoke(self, ctx: typer.Context):
