@@ -21,15 +21,9 @@ from fesrun.io.history import keep_previous
 from fesrun.io.subject_updates import SubjectConflict, update_subject_file
 from fesrun.io.subjects import find_virtual_subject, load_subject, save_subject
 
-PROTOCOL = """\
-name: ramp-and-holds
-sample_rate_Hz: 100
-stimulation: {channel: 1, frequency_Hz: 35, pulse_width_us: 400, max_mA: 80}
-steps:
-  - threshold_ramp: {knee_deg: 60, first_mA: 20, last_mA: 76, count: 4, train_s: 1, rest_s: 1,
-                     average_last_s: 0.5, lead_s: 3}
-  - push_pull: {knee_deg: [0, 20, 40, 60, 80], settle_s: 0.5, hold_s: 0.5}
-"""
+# tests/data/protocols/tiny.yaml, its ramp ending at 76 mA: below a lowered limit of 78 mA
+PROTOCOL = (Path(__file__).parent / "data" / "protocols" / "tiny.yaml").read_text().replace("last_mA: 80", "last_mA: 76")
+assert "last_mA: 76" in PROTOCOL
 
 
 def edit(path: Path, change) -> None:

@@ -9,12 +9,15 @@ from __future__ import annotations
 import os
 import secrets
 import tempfile
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable, Iterator, TypeVar
 
 from ..engine.link import missing_actuators
 from ..errors import InputError
 from ..io.history import HISTORY_FOLDER
+from ..io.locks import SubjectLock, lock_subject
 from ..io.names import inside
 from ..io.rigs import load_rig_description
 from ..io.store import expected_bytes, room_bytes
@@ -25,6 +28,8 @@ from ..protocol.schema import Protocol
 from ..rig.factory import RIG_KINDS
 from ..rig.kinds import RigDescription
 from ..rig.safety import StimulationLimits
+
+T = TypeVar("T")
 
 
 def _nearest_existing(folder: Path) -> Path:
@@ -81,6 +86,32 @@ def check_subject_writable(subjects_dir: Path, subject_id: str) -> Path:
                              f"{path.name} are kept there")
     check_folders({"the history folder": history})
     return path
+
+
+def locked_prepare(subjects_dir: Path, subject_id: str, prepare: Callable[[SubjectLock], T]) -> T:
+    """Take the subject's lock, then ``prepare(lock)``; a failed preparation releases it (nothing will run)."""
+    lock = lock_subject(subjects_dir, subject_id)
+    try:
+        return prepare(lock)
+    except BaseException:
+        lock.release()
+        raise
+
+
+@contextmanager
+def holding_lock(prepared, subjects_dir: Path, subject_id: str) -> Iterator[None]:
+    """Hold ``prepared.lock`` (the subject's, taken again if this prepared session already ran) for the run.
+
+    Released when the run ends, whatever happens, and set to None: the prepared session holds no lock
+    after its run.
+    """
+    if prepared.lock is None:
+        prepared.lock = lock_subject(subjects_dir, subject_id)
+    try:
+        yield
+    finally:
+        prepared.lock.release()
+        prepared.lock = None
 
 
 def check_room(option: str, folder: Path, protocol: Protocol) -> None:

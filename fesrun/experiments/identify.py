@@ -32,8 +32,8 @@ from ..protocol.schema import Protocol, Step, builtin_protocol, load_protocol
 from ..rig.interfaces import Calibration, Rig
 from ..rig.kinds import RigInputs
 from ..rig.safety import StimulationLimits
-from .common import (PreparedRig, check_folders, check_room, check_seed, check_subject_writable, prepare_rig,
-                     run_limits)
+from .common import (PreparedRig, check_folders, check_room, check_seed, check_subject_writable, holding_lock,
+                     locked_prepare, prepare_rig, run_limits)
 
 
 @dataclass
@@ -118,12 +118,8 @@ def prepare_identify(subject_id: str, protocol_path: str | Path | None = None, p
     subjects_dir, results_dir = Path(subjects_dir), Path(results_dir)
     check_folders({"--subjects": subjects_dir, "--results": results_dir})
     seed = check_seed(seed)
-    lock = lock_subject(subjects_dir, subject_id)
-    try:
-        return _prepare_locked(subject_id, protocol_path, plant_path, seed, subjects_dir, results_dir, rig_path, lock)
-    except BaseException:
-        lock.release()
-        raise
+    return locked_prepare(subjects_dir, subject_id, lambda lock: _prepare_locked(
+        subject_id, protocol_path, plant_path, seed, subjects_dir, results_dir, rig_path, lock))
 
 
 def _prepare_locked(subject_id: str, protocol_path, plant_path, seed: int, subjects_dir: Path, results_dir: Path,
@@ -339,15 +335,10 @@ def run_identify(prepared: PreparedIdentify, realtime: bool = False, progress: P
         The run stopped (Ctrl-C, a device fault, a failed fit); stimulation is off and the
         session file, marked ``aborted``, keeps its samples.
     """
-    if prepared.lock is None:                       # (prepared once, run again: lock it again)
-        prepared.lock = lock_subject(prepared.subjects_dir, prepared.subject_id)
-    try:
+    with holding_lock(prepared, prepared.subjects_dir, prepared.subject_id):
         experiment = IdentifyExperiment(prepared, on_fit)
         result: SessionResult = run_session(prepared.setup(realtime), experiment, progress)
         update = _write_subject(prepared, experiment.subject, result.results_path)
-    finally:
-        prepared.lock.release()
-        prepared.lock = None
     ident = experiment.ident
     return IdentifyOutcome(subject=update.subject, subject_path=update.path, results_path=result.results_path,
                            fits=ident.fits, alternatives=ident.alternatives, plant=prepared.plant,

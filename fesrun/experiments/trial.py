@@ -22,7 +22,7 @@ from ..engine.link import control_link
 from ..engine.runner import ProgressFn
 from ..engine.session import SessionSetup, run_session
 from ..errors import InputError, ProtocolFileError, SubjectFileError
-from ..io.locks import SubjectLock, lock_subject
+from ..io.locks import SubjectLock
 from ..io.names import check_id, inside
 from ..io.records import StepRecord
 from ..io.store import SessionStore
@@ -35,8 +35,8 @@ from ..protocol.schema import Protocol, Step, builtin_protocol, load_protocol
 from ..rig.interfaces import Rig
 from ..rig.kinds import RigInputs
 from ..rig.safety import StimulationLimits
-from .common import (PreparedRig, check_actuators, check_folders, check_room, check_seed, prepare_rig,
-                     run_limits)
+from .common import (PreparedRig, check_actuators, check_folders, check_room, check_seed, holding_lock,
+                     locked_prepare, prepare_rig, run_limits)
 
 DEFAULT_PROTOCOL = "regulation-40"
 
@@ -171,19 +171,13 @@ def prepare_trial(controller: str, subject_id: str, protocol_path: str | Path | 
     subjects_dir, results_dir = Path(subjects_dir), Path(results_dir)
     check_folders({"--subjects": subjects_dir, "--results": results_dir})
     seed = check_seed(seed)
-    lock = lock_subject(subjects_dir, subject_id)
-    try:
-        prepared = _prepare_locked(spec, controller, subject_id, protocol_path, plant_path, seed, subjects_dir,
-                                   results_dir, rig_path, overrides, leg)
-    except BaseException:
-        lock.release()
-        raise
-    prepared.lock = lock
-    return prepared
+    return locked_prepare(subjects_dir, subject_id, lambda lock: _prepare_locked(
+        spec, controller, subject_id, protocol_path, plant_path, seed, subjects_dir, results_dir, rig_path,
+        overrides, leg, lock))
 
 
 def _prepare_locked(spec, controller: str, subject_id: str, protocol_path, plant_path, seed: int, subjects_dir: Path,
-                    results_dir: Path, rig_path, overrides: dict | None, leg: str) -> PreparedTrial:
+                    results_dir: Path, rig_path, overrides: dict | None, leg: str, lock: SubjectLock) -> PreparedTrial:
     subject, subject_path = _subject_file(subject_id, subjects_dir)
     rig = prepare_rig(rig_path, subject_id, plant_path, subjects_dir)
     check_actuators(controller, spec.actuators, rig.description, rig_path)
@@ -207,7 +201,7 @@ def _prepare_locked(spec, controller: str, subject_id: str, protocol_path, plant
     inside(results_dir, subject_id)                     # (results/<id> may not lead elsewhere)
     check_room("--results", results_dir, protocol)
     prepared = PreparedTrial(controller, settings, source, subject, subject_path, protocol, rig, limits, seed,
-                             results_dir, leg)
+                             results_dir, leg, lock)
     ctx = PlanContext(protocol.sample_rate_Hz, threshold_mA=have.threshold_mA, saturation_mA=have.saturation_mA)
     for step in protocol.steps:
         plan = prepared.plans[step.index] = compile_step(step, ctx)
@@ -290,14 +284,9 @@ def run_trial(prepared: PreparedTrial, realtime: bool = False, progress: Progres
         The run stopped (Ctrl-C, a device fault, a controller error); stimulation is off and the
         session file, marked ``aborted``, keeps its samples.
     """
-    if prepared.lock is None:                           # (prepared once, run again: lock it again)
-        prepared.lock = lock_subject(prepared.subject_path.parent, prepared.subject.id)
-    try:
+    with holding_lock(prepared, prepared.subject_path.parent, prepared.subject.id):
         experiment = TrialExperiment(prepared)
         result = run_session(prepared.setup(realtime), experiment, progress)
-    finally:
-        prepared.lock.release()
-        prepared.lock = None
     return TrialOutcome(prepared, result.results_path, experiment.summary, experiment.step_metrics,
                         result.clamp_counts, result.stale_marked, experiment.warnings, result.deadlines)
 

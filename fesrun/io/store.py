@@ -398,7 +398,7 @@ class SessionStore:
         if room - pending < RESERVE_BYTES:
             self.out_of_room = True
             raise StorageFull(f"no room left for the results file {self.path} ({room / 1e6:.2f} MB left on its "
-                              f"disk or under the file-size limit); samples up to the last write are kept")
+                              f"disk or under the file-size limit)")   # (the guard says what is kept)
 
     def _write_pending(self) -> None:
         """Append every registered record's new rows, then flush (caller holds the lock)."""

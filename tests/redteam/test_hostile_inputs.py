@@ -81,7 +81,7 @@ def subject_text(change: Callable[[str], str]) -> Callable[[Path], None]:
 
 
 def plant(text: str) -> Callable[[Path], None]:
-    return lambda lab: write(lab / "plant.yaml", text).parent and None
+    return lambda lab: write(lab / "plant.yaml", text)
 
 
 def p1_plant(change: Callable[[str], str]) -> Callable[[Path], None]:
@@ -227,24 +227,24 @@ CASES = [
          fifo("p.fifo")),
     Case("protocol-dev-zero", identify("--protocol", "/dev/zero"), r"/dev/zero: can't read the file"),
     Case("protocol-billion-laughs", identify("--protocol", "bomb.yaml"), r"bomb\.yaml:\d+: ",
-         lambda lab: write(lab / "bomb.yaml", BILLION_LAUGHS) and None),
+         lambda lab: write(lab / "bomb.yaml", BILLION_LAUGHS)),
     Case("protocol-recursive-alias", lambda lab: ["protocol", "check", "loop.yaml"], r"loop\.yaml:\d+: recursive alias",
-         lambda lab: write(lab / "loop.yaml", "name: x\nsteps: &s [*s]\n") and None),
+         lambda lab: write(lab / "loop.yaml", "name: x\nsteps: &s [*s]\n")),
     Case("protocol-500-deep", identify("--protocol", "deep.yaml"), r"deep\.yaml:\d+: nested deeper than",
-         lambda lab: write(lab / "deep.yaml", "name: x\nsteps: " + "[" * 500 + "]" * 500 + "\n") and None),
+         lambda lab: write(lab / "deep.yaml", "name: x\nsteps: " + "[" * 500 + "]" * 500 + "\n")),
     Case("protocol-400-digit-count", identify("--protocol", "big.yaml"), r"big\.yaml:\d+: integer 9+\.\.\. is out of",
          lambda lab: write(lab / "big.yaml", (lab / "protocols" / "tiny.yaml").read_text()
-                           .replace("count: 4", f"count: {BIG}")) and None),
+                           .replace("count: 4", f"count: {BIG}"))),
     Case("protocol-5000-digit-int", identify("--protocol", "big.yaml"), r"big\.yaml:\d+: integer 9+\.\.\. is out of",
          lambda lab: write(lab / "big.yaml", (lab / "protocols" / "tiny.yaml").read_text()
-                           .replace("count: 4", f"count: {'9' * 5000}")) and None),
+                           .replace("count: 4", f"count: {'9' * 5000}"))),
     Case("protocol-current-above-person", identify("--protocol", "hot.yaml"), r"hot\.yaml: the protocol asks for 95 mA",
          lambda lab: write(lab / "hot.yaml", (lab / "protocols" / "tiny.yaml").read_text()
-                           .replace("max_mA: 80}", "max_mA: 100}").replace("last_mA: 80", "last_mA: 95")) and None),
+                           .replace("max_mA: 80}", "max_mA: 100}").replace("last_mA: 80", "last_mA: 95"))),
     # -- rig files -------------------------------------------------------------------------------
     Case("rig-dev-zero", identify("--rig", "/dev/zero"), r"/dev/zero: can't read the file"),
     Case("rig-billion-laughs", identify("--rig", "rig.yaml"), r"rig\.yaml:\d+: ",
-         lambda lab: write(lab / "rig.yaml", BILLION_LAUGHS) and None),
+         lambda lab: write(lab / "rig.yaml", BILLION_LAUGHS)),
     # -- folders ---------------------------------------------------------------------------------
     Case("results-is-a-file", lambda lab: identify()(lab)[:-4] + ["--results", "subjects/P1.yaml", "--subjects",
                                                                  "subjects"], r"--results subjects/P1\.yaml is a file"),
@@ -257,14 +257,14 @@ CASES = [
                                                      "--table", "t.csv", "--csv", "no/such/folder/out.csv"],
          r"no/such/folder/out\.csv",
          lambda lab: write(lab / "t.csv", "subject,condition,rms_deg\n" + "".join(
-             f"S{i},{c},{1 + i * 0.1 + (c == 'fc')}\n" for i in range(6) for c in ("fc", "pd"))) and None),
+             f"S{i},{c},{1 + i * 0.1 + (c == 'fc')}\n" for i in range(6) for c in ("fc", "pd")))),
     Case("stats-table-fifo", lambda lab: ["report", "stats", "--compare", "fc,pd", "--metric", "rms_deg", "--table",
                                           "t.fifo"], r"t\.fifo: can't read the file: not a regular", fifo("t.fifo")),
     Case("stats-table-dev-zero", lambda lab: ["report", "stats", "--compare", "fc,pd", "--metric", "rms_deg",
                                               "--table", "/dev/zero"], r"/dev/zero: can't read the file"),
     Case("stats-table-binary", lambda lab: ["report", "stats", "--compare", "fc,pd", "--metric", "rms_deg",
                                             "--table", "t.csv"], r"t\.csv",
-         lambda lab: write(lab / "t.csv", bytes(range(256)) * 64) and None),
+         lambda lab: write(lab / "t.csv", bytes(range(256)) * 64)),
     # -- command-line values ---------------------------------------------------------------------
     Case("set-1e300", trial("--set", "kp=1e300"), r"--set kp = 1e\+300 is outside"),
     Case("set-nan", trial("--set", "kp=.nan"), r"--set kp = nan is not a finite number"),
@@ -292,7 +292,7 @@ CASES = [
          lambda lab: ((lab / "subjects" / "history").mkdir(), (lab / "elsewhere").mkdir(),
                       (lab / "subjects" / "history" / "P1").symlink_to(lab / "elsewhere"))),
     Case("identify-history-is-a-file", identify(), r"subjects/history must be a folder",
-         lambda lab: write(lab / "subjects" / "history", "x") and None),
+         lambda lab: write(lab / "subjects" / "history", "x")),
     Case("identify-subject-file-is-a-link", identify(), r"subjects/P1\.yaml is not a regular file",
          lambda lab: (shutil.move(lab / "subjects" / "P1.yaml", lab / "subjects" / "real.yaml"),
                       (lab / "subjects" / "P1.yaml").symlink_to("real.yaml"))),
@@ -349,7 +349,7 @@ CASES = [
                                                           "subjects/P1.yaml"], r"subjects/P1\.yaml:\d+: knee\.d5 is missing",
          subject_text(lambda t: t[: t.index("  d5:")])),
     Case("rig-truncated", identify("--rig", "rig.yaml"), r"rig\.yaml:2: ",
-         lambda lab: write(lab / "rig.yaml", "kind: sim\nceiling_mA:") and None),
+         lambda lab: write(lab / "rig.yaml", "kind: sim\nceiling_mA:")),
     Case("refit-no-subject-file", refit(), r"subjects/P1\.yaml: no subject file to write into",
          lambda lab: (lab / "subjects" / "P1.yaml").unlink()),
     Case("refit-subject-file-invalid", refit(), r"subjects/P1\.yaml:\d+: .* the subject file is not valid now",
