@@ -119,14 +119,28 @@ class FixtureLog:
         self.events.append(("release",))
         self.fixture.release()
 
+    def hold(self, knee_rad):
+        self.calls.append((self._k(), "hold", knee_rad))
+        self.events.append(("hold", knee_rad))
+        self.fixture.hold(knee_rad)
 
-def expected_fixture_calls(lock_rad):
-    """Where the arm must be locked or freed: each change of the plan's lock angle (NaN = free)."""
+    def let_go(self):
+        self.calls.append((self._k(), "let_go", None))
+        self.events.append(("let_go",))
+        self.fixture.let_go()
+
+
+def expected_fixture_calls(lock_rad, by_hand=False):
+    """Where the arm must be locked or freed: each change of the plan's lock angle (NaN = free).
+
+    In a step whose holds are by hand (the pendulum) a hold and a drop instead of a lock and a release.
+    """
     calls, previous = [], math.nan
+    free, held = ("let_go", "hold") if by_hand else ("release", "lock")
     for k, lock in enumerate(lock_rad):
         same = lock == previous or (math.isnan(lock) and math.isnan(previous))
         if not same:
-            calls.append((k, "release", None) if math.isnan(lock) else (k, "lock", lock))
+            calls.append((k, free, None) if math.isnan(lock) else (k, held, lock))
         previous = lock
     return calls
 
@@ -171,7 +185,7 @@ def test_one_step_records_the_plan_on_the_rig(store, name):
 
     # the arm is locked (and freed) exactly where the plan says, and the column records it
     np.testing.assert_array_equal(c["lock_knee_deg"], np.degrees(plan.lock_knee_rad).astype(np.float32))
-    assert rig.fixture.calls == expected_fixture_calls(plan.lock_knee_rad.tolist())
+    assert rig.fixture.calls == expected_fixture_calls(plan.lock_knee_rad.tolist(), by_hand=name == "drop")
     knee_deg = np.degrees(rig.calibration.knee_rad(c["encoder_counts"].astype(float)))
     ends = np.flatnonzero(np.diff(np.append(plan.segment * 16 + plan.phase, -1)) != 0)   # last sample of each part
     for k in ends:

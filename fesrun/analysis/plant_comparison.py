@@ -49,6 +49,44 @@ class Comparison:
         raise KeyError(name)
 
 
+# How close an identification on a simulated rig must come to its plant (the identification issue's
+# tolerances; tests/identify/test_recovery.py and benchmarks/serial_rig.py hold fits to them).
+RELATIVE_TOLERANCE = {"Ta": 0.05, "T_f": 0.05, "T_r": 0.05, "alpha": 0.10}
+RECRUITMENT_TOLERANCE_mA = 1.0
+TORQUE_LENGTH_TOLERANCE = 0.03          # of the plant's peak over 0-90 deg
+STATIC_TORQUE_TOLERANCE_Nm = 0.5
+PREDICTION_TOLERANCE_deg = 2.0          # pendulum and sinusoid responses, RMS
+
+
+def recovery_failures(identified: Subject, plant: Subject) -> list[str]:
+    """Return how ``identified`` misses its plant by the tolerances above (empty: recovered)."""
+    c = compare(identified, plant)
+    failures = []
+    for name, tol in RELATIVE_TOLERANCE.items():
+        err = c.relative_error(name)
+        if not err <= tol:
+            failures.append(f"{name}: relative error {err:.3%} > {tol:.0%}")
+    mu_true, mu_fit = plant.fatigue.mu_min, identified.fatigue.mu_min
+    if not abs(mu_fit - mu_true) <= max(0.05 * mu_true, 0.005):
+        failures.append(f"mu_min: {mu_fit:.4g} vs {mu_true:.4g}")
+    for name in ("threshold_mA", "saturation_mA"):
+        fitted, true = getattr(identified.stimulation, name), getattr(plant.stimulation, name)
+        if not abs(fitted - true) <= RECRUITMENT_TOLERANCE_mA:
+            failures.append(f"{name}: {fitted:.2f} vs {true:.2f} mA")
+    # the torque-length curve recomputed here from both knees, not taken from compare()'s figure
+    phi = np.radians(np.linspace(0.0, 90.0, 91))
+    tl_err = np.max(np.abs(torque_length(phi, identified.knee) - torque_length(phi, plant.knee)))
+    if not tl_err <= TORQUE_LENGTH_TOLERANCE * np.max(torque_length(phi, plant.knee)):
+        failures.append(f"torque-length error {tl_err:.2f} N m")
+    if not c.static_torque_error_Nm <= STATIC_TORQUE_TOLERANCE_Nm:
+        failures.append(f"static torque error {c.static_torque_error_Nm:.3f} N m")
+    if not c.pendulum_rms_deg <= PREDICTION_TOLERANCE_deg:
+        failures.append(f"pendulum prediction {c.pendulum_rms_deg:.2f} deg RMS")
+    if not c.sinusoid_rms_deg <= PREDICTION_TOLERANCE_deg:
+        failures.append(f"sinusoid prediction {c.sinusoid_rms_deg:.2f} deg RMS")
+    return failures
+
+
 def predict_angle(s: Subject, t_s, current_mA, phi0_rad: float, mu0: float = 1.0) -> np.ndarray:
     """Return the anatomical angle (rad) subject ``s`` predicts for a current input, from rest at ``phi0_rad``."""
     st = s.stimulation

@@ -9,6 +9,7 @@ fesrun's board protocol (:mod:`fesrun.devices.board_device`).
 
 from __future__ import annotations
 
+import json
 import os
 import select
 import threading
@@ -30,8 +31,29 @@ class WireFormat:
     encode: Callable[[object], bytes]
 
 
+class JsonLines:
+    """A parser of one JSON object per line (the emulated lab's scripted experimenter); damaged lines are dropped."""
+
+    def __init__(self):
+        self._buffer = b""
+
+    def feed(self, chunk: bytes) -> list:
+        self._buffer += chunk
+        *lines, self._buffer = self._buffer.split(b"\n")
+        out = []
+        for line in lines:
+            try:
+                item = json.loads(line)
+            except ValueError:
+                continue
+            if isinstance(item, dict):
+                out.append(item)
+        return out
+
+
 SCIENCEMODE2 = WireFormat(sm2.FrameParser, sm2.encode_frame)
 BOARD = WireFormat(board.BoardParser, board.encode_packet)
+JSON_LINES = WireFormat(JsonLines, lambda item: (json.dumps(item) + "\n").encode())
 
 TICK_s = 0.002                  # how often the device's own timing (Init repeats, watchdog) is applied
 
@@ -56,7 +78,8 @@ class PtyEmulator:
         self._parser = wire.parser()
         self._stop = threading.Event()
         self.lock = threading.Lock()            # held while the device model changes (tests read it under it)
-        self._thread = threading.Thread(target=self._run, name=f"emulated rehastim2 {self.port}", daemon=True)
+        self._thread = threading.Thread(target=self._run, name=f"emulated {type(self.device).__name__} {self.port}",
+                                        daemon=True)
         self._thread.start()
 
     def _run(self) -> None:

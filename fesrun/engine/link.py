@@ -102,7 +102,8 @@ class ControlLink:
             "theta_ref_deg": (np.float64, "deg", "reference: shank angle above the subject's rest (controller frame)"),
             "theta_deg": (np.float64, "deg", "measured shank angle in the controller's frame"),
             "u_command": (np.float64, "", "normalised stimulation the controller asked for (eq. 4.5)"),
-            "disturbance_Nm": (np.float64, "N m", "torque the rig applied to the shank (simulated taps), extension +"),
+            "disturbance_Nm": (np.float64, "N m", "torque the rig applied to the shank (simulated taps; NaN: a tap "
+                                                  "by hand, not measured), extension +"),
             "control_ms": (np.float32, "ms", "wall time of the controller's whole update (estimators, solve) "
                                              "this sample"),
         }

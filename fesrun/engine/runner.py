@@ -109,6 +109,8 @@ class Runner:
         currents, locks = plan.current_mA.tolist(), plan.lock_knee_rad.tolist()
         segments, phases = plan.segment.tolist(), plan.phase.tolist()
         append, n, duration = record.append, plan.n, plan.n * dt
+        # the pendulum's holds are the leg held for a drop, its releases the drop (on a real rig: by hand)
+        free, hold = (fixture.let_go, fixture.hold) if step.spec.by_hand else (fixture.release, fixture.lock)
         t0 = clock.now()
         end_sample = _SampleEnd(self, step, duration).__call__
         for k in range(n):
@@ -116,10 +118,11 @@ class Runner:
             lock = locks[k]
             if not _same_lock(lock, self._lock_rad):
                 if math.isnan(lock):
-                    fixture.release()
+                    free()
                 else:
-                    fixture.lock(lock)
+                    hold(lock)
                 self._lock_rad = lock
+                self._wall_s = None         # (the next period isn't the loop's: a real rig's experimenter acted)
             reading = sensors.read()
             command = currents[k]
             applied = send(command)
@@ -131,6 +134,16 @@ class Runner:
     def _set_disturbance(self, torque_Nm: float) -> None:
         if self.rig.disturbance is not None:
             self.rig.disturbance.set_torque(torque_Nm)
+
+    def _announce_taps(self, pushes) -> None:
+        """Tell the rig's disturbance when a step's taps come; a rig that can't tap must not run such a step."""
+        starts = [k for k in range(len(pushes)) if pushes[k] and (k == 0 or pushes[k] != pushes[k - 1])]
+        if not starts:
+            return
+        if self.rig.disturbance is None:
+            raise DeviceError("this step taps the shank (disturbances) and this rig has no way to: take the "
+                              "disturbances out of the protocol")
+        self.rig.disturbance.announce([(k * self.dt_s, float(pushes[k])) for k in starts])
 
     def _hang_weight(self, mass_kg: float) -> None:
         """Hang (or take off) the step's weight; a rig that can't must not run a weighted step."""
@@ -159,8 +172,10 @@ class Runner:
             fixture.release()
             self._lock_rad = math.nan
         self._hang_weight(ref.added_mass_kg)
+        self._announce_taps(ref.disturbance_Nm)
         thetas, rates, accels = ref.theta_rad.tolist(), ref.theta_dot_rad_s.tolist(), ref.theta_ddot_rad_s2.tolist()
         pushes = ref.disturbance_Nm.tolist()
+        measured = rig.disturbance is None or rig.disturbance.measured     # (taps by hand: their torque unknown)
         segments = plan.segment.tolist()
         cols = record.columns
         est_cols = [cols[f"est_{name}"] for name in ctrl.estimate_names]
@@ -208,7 +223,7 @@ class Runner:
             ref_col[i] = thetas[k] * deg
             theta_col[i] = theta * deg
             u_col[i] = u
-            push_col[i] = push
+            push_col[i] = push if measured or not push else math.nan
             control_col[i] = control_ms
             for col, value in zip(est_cols, ctrl.estimates()):
                 col[i] = value

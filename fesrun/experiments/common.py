@@ -190,6 +190,13 @@ def check_actuators(controller: str, needed: tuple, rig: RigDescription, rig_pat
                          f"{'it' if len(missing) == 1 else 'them'} (--rig FILE) or another controller")
 
 
+def check_protocol_on_rig(protocol: Protocol, rig: RigDescription) -> None:
+    """Refuse what the rig's kind can't run (a serial rig: steps needing an experimenter nobody can be asked for)."""
+    check = RIG_KINDS[rig.kind].check_protocol
+    if check is not None:
+        check(rig, protocol)
+
+
 def run_limits(protocol: Protocol, person_max_mA: float, rig: RigDescription) -> StimulationLimits:
     """Return the run's stimulation clamp: the lowest of the protocol's, the participant's and the rig's ceiling.
 

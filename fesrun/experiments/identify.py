@@ -32,8 +32,8 @@ from ..protocol.schema import Protocol, Step, builtin_protocol, load_protocol
 from ..rig.interfaces import Calibration, Rig
 from ..rig.kinds import RigInputs
 from ..rig.safety import StimulationLimits
-from .common import (PreparedRig, check_folders, check_room, check_seed, check_subject_writable, holding_lock,
-                     locked_prepare, prepare_rig, run_limits)
+from .common import (PreparedRig, check_folders, check_protocol_on_rig, check_room, check_seed, check_subject_writable,
+                     holding_lock, locked_prepare, prepare_rig, run_limits)
 
 
 @dataclass
@@ -145,6 +145,7 @@ def _prepare_locked(subject_id: str, protocol_path, plant_path, seed: int, subje
         raise InputError(f"{subject_file}: no subject file; a session on a person needs one with the person's "
                          f"stimulation.max_mA (their highest tolerated current)")
     limits = run_limits(protocol, person_max, rig.description)
+    check_protocol_on_rig(protocol, rig.description)
     check_room("--results", results_dir, protocol)
     return PreparedIdentify(subject_id, protocol, rig, existing, limits, seed, subjects_dir, results_dir, person_max,
                             lock)

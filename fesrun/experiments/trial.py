@@ -35,8 +35,8 @@ from ..protocol.schema import Protocol, Step, builtin_protocol, load_protocol
 from ..rig.interfaces import Rig
 from ..rig.kinds import RigInputs
 from ..rig.safety import StimulationLimits
-from .common import (PreparedRig, check_actuators, check_folders, check_room, check_seed, holding_lock,
-                     locked_prepare, prepare_rig, run_limits)
+from .common import (PreparedRig, check_actuators, check_folders, check_protocol_on_rig, check_room, check_seed,
+                     holding_lock, locked_prepare, prepare_rig, run_limits)
 
 DEFAULT_PROTOCOL = "regulation-40"
 
@@ -193,6 +193,7 @@ def _prepare_locked(spec, controller: str, subject_id: str, protocol_path, plant
                          f"{have.pulse_width_us:g} us at {have.frequency_Hz:g} Hz: its parameters hold only for "
                          f"that pulse train")
     limits = run_limits(protocol, have.max_mA, rig.description)
+    check_protocol_on_rig(protocol, rig.description)
     if have.saturation_mA > limits.max_mA + 1e-9:
         raise InputError(f"{subject_path}: saturation_mA = {have.saturation_mA:g} is above this run's limit of "
                          f"{limits.max_mA:g} mA (protocol {stim['max_mA']:g}, participant {have.max_mA:g}, rig "

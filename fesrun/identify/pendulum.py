@@ -11,12 +11,27 @@ from .response import knee_angle_response, knee_from_groups
 from .result import FitResult, rms
 
 
+RELEASE_rad = np.radians(0.5)    # the leg has left the hand once it moved this far from where it was held
+BEFORE_RELEASE = 2               # samples kept before that (the leg still nearly at rest: the swing's start)
+
+
 def swings(t_s, knee_rad, segment, phase, phase_names) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Return ``(t_s, knee_rad)`` of each free swing, starting at its release."""
+    """Return ``(t_s, knee_rad)`` of each free swing, starting at its release.
+
+    The release is where the leg really left the hold, not where the plan said to let go: a hand on
+    a real rig lets go a reaction time after the cue (:mod:`fesrun.rig.manual`), and the fit
+    simulates each swing from rest at its first sample. The swing starts ``BEFORE_RELEASE``
+    samples before the knee first moved ``RELEASE_rad`` from its held angle (on the simulated rig,
+    where the arm lets go on time, that is the phase's start).
+    """
     swing = phase == list(phase_names).index("swing")
     out = []
     for i in np.unique(segment[swing]):
         idx = np.flatnonzero(swing & (segment == i))
+        phi = np.asarray(knee_rad)[idx]
+        moved = np.flatnonzero(np.abs(phi - phi[0]) > RELEASE_rad)
+        if moved.size:
+            idx = idx[max(0, moved[0] - BEFORE_RELEASE):]
         out.append((np.asarray(t_s)[idx], np.asarray(knee_rad)[idx]))
     if not out:
         raise FitError("the pendulum step recorded no swing")

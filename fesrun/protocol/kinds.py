@@ -100,6 +100,9 @@ class StepKind:
     figures : tuple of StepFigure
     closed_loop : bool
         A controller decides its current (the plan's ``reference`` says what to follow).
+    by_hand : bool
+        Its holds hold the relaxed leg for a drop and its releases drop it (the pendulum): the
+        rig's :meth:`~fesrun.rig.interfaces.Fixture.hold` and ``let_go``, not ``lock`` and ``release``.
     """
 
     name: str
@@ -119,6 +122,7 @@ class StepKind:
     metrics: Callable[["StepRecord", "StepPlan", Any, dict], dict] | None = None
     figures: tuple[StepFigure, ...] = ()
     closed_loop: bool = False
+    by_hand: bool = False
 
 
 def fail(doc: "Document", where: tuple, key: str, message: str, sub: tuple = ()) -> None:

@@ -6,17 +6,24 @@ and speak their protocols byte for byte; behind them one plant -- the simulated 
 to that moment with the current the stimulator delivers then, and reads its knee angle and load
 cell through the simulated rig's own sensors (:class:`fesrun.rig.sim.SimSensors`). A run on
 ``kind: serial`` with these ports is a run through the real drivers against a plant they don't know.
+
+A third pseudo-terminal is the lab's *scripted experimenter* (:class:`ScriptedExperimenter`): it
+answers the rig's requests (:mod:`fesrun.rig.experimenter`) by doing them to the plant -- locking
+its arm at the angle asked (the arm moves there at the simulated fixture's speed), hanging a
+weight, holding the leg and letting go, tapping -- each a human reaction time (``reaction_s``)
+after it was asked, so that the host's handling of late hands is tested too.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..devices.board_device import BoardDevice
-from ..devices.emulators import BOARD, PtyEmulator
+from ..devices.emulators import BOARD, JSON_LINES, PtyEmulator
 from ..devices.rehastim2_device import RehaStim2Device
 from ..models.subject import Subject
 from .interfaces import Calibration
@@ -34,6 +41,59 @@ class LabSettings:
     noise_N: float = 0.5
     quadriceps_channel: int = 1
     substep_s: float = 1e-3
+    reaction_s: float = 0.25                    # the scripted experimenter's reaction time
+
+
+class ScriptedExperimenter:
+    """The emulated lab's experimenter: a device model over JSON lines (see the module docstring).
+
+    ``act(fn)`` runs ``fn(plant)`` under the lock of the thread that advances the plant.
+    """
+
+    def __init__(self, plant: SimPlant, act, lever_m: float, reaction_s: float):
+        self.plant, self.act, self.lever_m, self.reaction_s = plant, act, lever_m, reaction_s
+        self._due: list = []                    # (wall time, request) not yet acted on
+        self._moving: tuple | None = None      # (request id, when the arm arrives: plant time) of a lock
+        self.log: list = []                     # (wall time, what) for the tests
+
+    def receive(self, item, now_s: float) -> list:
+        if isinstance(item, dict) and isinstance(item.get("do"), str):
+            self._due.append((now_s + self.reaction_s, item))
+        return []
+
+    def tick(self, now_s: float) -> list:
+        out = []
+        while self._due and self._due[0][0] <= now_s:
+            _, item = self._due.pop(0)
+            out += self._do(item, now_s)
+        if self._moving is not None:
+            ident, arrive_s = self._moving
+            if self.act(lambda plant: plant.t) >= arrive_s:
+                self._moving = None
+                out.append({"done": ident})
+        return out
+
+    def _do(self, item: dict, now_s: float) -> list:
+        do, ident = item["do"], item.get("id")
+        self.log.append((now_s, do))
+        if do in ("lock", "hold"):
+            knee = math.radians(float(item["knee_deg"]))
+
+            def lock(plant):
+                plant.lock(knee)
+                return plant.arm_settled_s
+            self._moving = (ident, self.act(lock))
+            return []
+        if do in ("release", "let_go"):
+            self.act(lambda plant: plant.release())
+        elif do == "mass":
+            self.act(lambda plant: plant.set_added_mass(float(item["mass_kg"]), self.lever_m))
+        elif do == "tap":
+            torque = float(item["torque_Nm"])
+            self.act(lambda plant: setattr(plant, "tau_ext_Nm", torque))
+        elif do == "tap_end":
+            self.act(lambda plant: setattr(plant, "tau_ext_Nm", 0.0))
+        return [] if ident is None else [{"done": ident}]
 
 
 class EmulatedLab:
@@ -48,6 +108,13 @@ class EmulatedLab:
         self.stimulator = PtyEmulator(RehaStim2Device())
         self.board = PtyEmulator(BoardDevice(read_sensors=self._read, counts_per_rev=settings.counts_per_rev),
                                  wire=BOARD)
+        self.experimenter = PtyEmulator(ScriptedExperimenter(self.plant, self._act, settings.lever_m,
+                                                             settings.reaction_s), wire=JSON_LINES)
+
+    def _act(self, fn):
+        """Run ``fn(plant)`` while the board's thread can't advance the plant."""
+        with self.board.lock:
+            return fn(self.plant)
 
     def _read(self, now_s: float) -> tuple[int, int]:
         """The board's sample at ``now_s``: the plant advanced to then under the current delivered now."""
@@ -65,9 +132,11 @@ class EmulatedLab:
         return (f"kind: serial\n"
                 f"stimulator: {{driver: rehastim2, port: {self.stimulator.port}, channel: {s.quadriceps_channel}}}\n"
                 f"sensors:\n  driver: board\n  port: {self.board.port}\n  encoder_counts_per_rev: {s.counts_per_rev}\n"
-                f"  load_cell: {{N_per_unit: {s.N_per_unit}, offset: {s.offset}, moment_arm_m: {s.lever_m}}}\n")
+                f"  load_cell: {{N_per_unit: {s.N_per_unit}, offset: {s.offset}, moment_arm_m: {s.lever_m}}}\n"
+                f"experimenter: {{port: {self.experimenter.port}}}   # the lab's scripted experimenter\n")
 
     def close(self) -> None:
+        self.experimenter.close()
         self.board.close()
         self.stimulator.close()
 

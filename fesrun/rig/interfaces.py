@@ -66,6 +66,12 @@ class Fixture(Protocol):
     def release(self) -> None:
         """Let the arm swing freely."""
 
+    def hold(self, knee_rad: float) -> None:
+        """Hold the relaxed leg at ``knee_rad`` to drop it (the pendulum): on a real rig, by hand."""
+
+    def let_go(self) -> None:
+        """Drop the held leg now."""
+
 
 @runtime_checkable
 class Clock(Protocol):
@@ -80,7 +86,18 @@ class Clock(Protocol):
 
 @runtime_checkable
 class Disturbance(Protocol):
-    """An external torque on the shank (simulated rigs: the taps of the disturbance trials)."""
+    """An external torque on the shank: the taps of the disturbance trials (simulated, or by hand on cue).
+
+    Attributes
+    ----------
+    measured : bool
+        The rig knows the torque it applies (a simulator); taps by hand are recorded as NaN.
+    """
+
+    measured: bool
+
+    def announce(self, pulses: list) -> None:
+        """Before a step with taps: ``pulses`` are ``(at_s, torque_Nm)`` from the step's start."""
 
     def set_torque(self, torque_Nm: float) -> None:
         """Apply ``torque_Nm`` in N m, extension positive, until changed."""

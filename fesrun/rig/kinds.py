@@ -84,6 +84,9 @@ class RigKind:
         ``open(description, inputs) -> Rig``.
     simulated : bool
         It simulates a participant (``inputs.plant``): a session on it is not a session on a person.
+    check_protocol : callable, optional
+        ``check_protocol(description, protocol)``: what this kind of rig refuses to run, before
+        anything starts (raises :class:`~fesrun.errors.InputError`).
     """
 
     name: str
@@ -92,3 +95,4 @@ class RigKind:
     make: Callable[[Any, dict], RigDescription]
     open: Callable[[RigDescription, RigInputs], Rig]
     simulated: bool
+    check_protocol: Callable[[RigDescription, Any], None] | None = None

@@ -5,21 +5,31 @@ closing it stops stimulation first, then closes the ports. :func:`check_serial_r
 ``fesrun rig check`` runs: it opens the ports, handshakes, reads the sensors for a while and
 closes -- it never sends a stimulation command (no InitChannelListMode, no StartChannelListMode).
 
-The machine's arm, weights and taps need the experimenter on a real rig; :class:`ManualFixture`
-refuses them until the prompts that ask for them exist, so that no step silently runs without them.
+The machine's arm, weights, drops and taps need the experimenter on a real rig: the rig's fixture
+and disturbance are :mod:`fesrun.rig.manual`'s, which ask at the terminal (or an emulated lab's
+scripted experimenter) while the session clock waits; :func:`check_protocol` refuses, before
+anything starts, a protocol that needs them when nobody can answer.
 """
 
 from __future__ import annotations
 
 import math
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
+from typing import Iterator
+
+import numpy as np
 
 from ..devices.board_host import BoardSensors
 from ..devices.rehastim2 import RehaStim2
 from ..errors import DeviceError
+from ..errors import InputError
+from ..protocol.plans import PlanContext, compile_step
+from .experimenter import make_experimenter
 from .interfaces import Calibration, Rig, StimulationChannel
 from .kinds import RigInputs, RigKind
+from .manual import CuedTaps, ManualFixture
 from .safety import SafeStimulator, StimulationLimits
 from .serial_config import SERIAL_RIG_KEYS, SerialRigConfig, make_serial_description
 
@@ -27,10 +37,27 @@ SAMPLE_RATE_Hz = 100            # the board's streaming rate: the loop's
 
 
 class WallClock:
-    """Session time on the monotonic wall clock; :meth:`wait_until` sleeps to a sample's time."""
+    """Session time on the monotonic wall clock; :meth:`wait_until` sleeps to a sample's time.
+
+    Session time stands still while :meth:`paused` (the experimenter's turn): the timeline of a
+    step resumes where it stopped. ``paused_s`` is the wall time spent so.
+    """
 
     def __init__(self):
         self._t0: float | None = None
+        self.paused_s = 0.0
+
+    @contextmanager
+    def paused(self) -> Iterator[None]:
+        """Stop session time for the block's duration."""
+        self.now()
+        start = time.monotonic()
+        try:
+            yield
+        finally:
+            waited = time.monotonic() - start
+            self._t0 += waited
+            self.paused_s += waited
 
     def now(self) -> float:
         if self._t0 is None:                    # the first look starts the session's clock
@@ -70,22 +97,6 @@ class AngleLimitedSensors:
     @property
     def counts(self) -> dict:
         return self.sensors.counts
-
-
-class ManualFixture:
-    """The arm of a machine fesrun can't move: locking it, hanging weights need the experimenter (not yet asked)."""
-
-    def lock(self, knee_rad: float) -> None:
-        raise DeviceError("this step holds the arm at an angle: on a serial rig the experimenter must do it, and "
-                          "fesrun does not ask for it yet -- run the step's protocol on the simulated rig")
-
-    def release(self) -> None:
-        return None                             # (a free arm is the machine's resting state)
-
-    def add_mass(self, mass_kg: float) -> None:
-        if mass_kg:
-            raise DeviceError("this step hangs a weight on the arm: fesrun does not ask the experimenter for it "
-                              "yet on a serial rig")
 
 
 @dataclass
@@ -128,13 +139,25 @@ def open_serial_rig(description: SerialRigConfig, inputs: RigInputs) -> SerialRi
     stimulator = SafeStimulator(device, limits, clock)
     calibration = Calibration(counts_per_rev=description.counts_per_rev, zero_counts=description.zero_counts,
                               lever_m=description.lever_m)
-    return SerialRig(stimulator=stimulator,
-                     sensors=AngleLimitedSensors(sensors, calibration, description.knee_limits_deg),
-                     fixture=ManualFixture(), clock=clock,
-                     calibration=calibration,
-                     actuators={name: StimulationChannel(name, stimulator, channel)
-                                for name, channel in description.actuators.items()},
-                     description={**description.as_dict(), "emulated": sensors.emulated}, ports=(device, sensors))
+    actuators = {name: StimulationChannel(name, stimulator, channel) for name, channel in description.actuators.items()}
+    limited = AngleLimitedSensors(sensors, calibration, description.knee_limits_deg)
+    try:
+        experimenter = make_experimenter(description.experimenter_port)
+    except BaseException:
+        sensors.close()
+        device.close()
+        raise
+
+    def silence() -> None:
+        for actuator in actuators.values():
+            actuator.send(0.0)
+
+    fixture = ManualFixture(experimenter, limited, lambda reading: calibration.knee_rad(reading.encoder_counts),
+                            clock, silence, description.prompt_timeout_s, description.lock_tolerance_deg)
+    return SerialRig(stimulator=stimulator, sensors=limited, fixture=fixture, clock=clock, calibration=calibration,
+                     actuators=actuators, disturbance=CuedTaps(fixture),
+                     description={**description.as_dict(), "emulated": sensors.emulated},
+                     ports=(device, sensors, experimenter))
 
 
 @dataclass
@@ -177,5 +200,35 @@ def check_serial_rig(description: SerialRigConfig, seconds: float = 1.0) -> RigC
                     counts=dict(sensors.counts))
 
 
+def hands_on(protocol) -> list[str]:
+    """What each step of ``protocol`` needs the experimenter for, one line per step that does (dry plans)."""
+    ctx = PlanContext(protocol.sample_rate_Hz)
+    needs = []
+    for step in protocol.steps:
+        plan = compile_step(step, ctx, dry=True)
+        what = []
+        if np.isfinite(plan.lock_knee_rad).any():
+            what.append("holding the leg for drops" if step.spec.by_hand else "locking the arm")
+        ref = plan.reference
+        if ref is not None and ref.added_mass_kg:
+            what.append(f"hanging {ref.added_mass_kg:g} kg")
+        if ref is not None and np.any(ref.disturbance_Nm != 0):
+            what.append("tapping the shank")
+        if what:
+            needs.append(f"{step.name}: {', '.join(what)}")
+    return needs
+
+
+def check_protocol(description: SerialRigConfig, protocol) -> None:
+    """Refuse (before anything starts) a protocol whose steps need the experimenter when nobody can answer."""
+    if description.experimenter_port is not None:
+        return
+    needs = hands_on(protocol)
+    if needs and not make_experimenter(None).available:
+        raise InputError(f"{protocol.path}: these steps need the experimenter ({'; '.join(needs)}), who answers at "
+                         f"this terminal, and fesrun's input is not a terminal: run it from one")
+
+
 KIND = RigKind(name="serial", summary="a RehaStim2 stimulator and a sensor board on serial ports (a person in it)",
-               keys=SERIAL_RIG_KEYS, make=make_serial_description, open=open_serial_rig, simulated=False)
+               keys=SERIAL_RIG_KEYS, make=make_serial_description, open=open_serial_rig, simulated=False,
+               check_protocol=check_protocol)

@@ -12,6 +12,11 @@ Example (``rigs/rehastim2.yaml``)::
       load_cell: {N_per_unit: 0.01, offset: 0, moment_arm_m: 0.30}
     ceiling_mA: 100
     slew_mA_per_s: 2000
+    prompt_timeout_s: 300          # the experimenter's longest answer (locking the arm...), s
+
+Steps that need the experimenter (lock the arm, hang a weight, hold and drop the leg, tap) ask at
+fesrun's terminal (:mod:`fesrun.rig.manual`); an emulated lab names its scripted experimenter's
+port instead (``experimenter: {port: ...}``).
 
 Nested sections are checked key by key with ``file:line`` errors like every other file.
 """
@@ -44,6 +49,9 @@ SENSOR_KEYS = (
     Key("load_cell", "mapping", required=True, help="N_per_unit, offset, moment_arm_m"),
     Key("stale_ms", "number", default=50.0, lo=1.0, hi=1000.0, help="no new sample for this long stops the run, ms"),
 )
+EXPERIMENTER_KEYS = (
+    Key("port", "str", required=True, help="the scripted experimenter's port (an emulated lab's)"),
+)
 SERIAL_RIG_KEYS = (
     Key("stimulator", "mapping", required=True, help="driver: rehastim2, port, channel"),
     Key("sensors", "mapping", required=True, help="driver: board, port, encoder_counts_per_rev, load_cell"),
@@ -52,6 +60,12 @@ SERIAL_RIG_KEYS = (
     Key("slew_mA_per_s", "number", default=2000.0, lo=1.0, hi=1e6, help="fastest current rise, mA/s"),
     Key("knee_limits_deg", "numbers", default=[-5.0, 120.0], lo=-30.0, hi=180.0, min_items=2,
         help="the knee angles the rig allows, deg (0 = full extension): outside them the run stops"),
+    Key("experimenter", "mapping", default=None,
+        help="port: the emulated lab's scripted experimenter; leave out for the person at fesrun's terminal"),
+    Key("prompt_timeout_s", "number", default=300.0, lo=1.0, hi=3600.0,
+        help="longest wait for the experimenter's answer (stimulation is off meanwhile), s"),
+    Key("lock_tolerance_deg", "number", default=3.0, lo=0.1, hi=20.0,
+        help="how close to the angle asked a locked or held knee must read, deg"),
 )
 
 
@@ -71,6 +85,9 @@ class SerialRigConfig:
     ceiling_mA: float = 100.0
     slew_mA_per_s: float = 2000.0
     knee_limits_deg: tuple[float, float] = (-5.0, 120.0)
+    experimenter_port: str | None = None
+    prompt_timeout_s: float = 300.0
+    lock_tolerance_deg: float = 3.0
     current_resolution_mA: float = float(sm2.CURRENT_RESOLUTION_mA)   # the RehaStim2's 2 mA steps
     kind: ClassVar[str] = "serial"
 
@@ -94,6 +111,9 @@ def make_serial_description(doc, values: dict) -> SerialRigConfig:
     limits = values["knee_limits_deg"]
     if len(limits) != 2 or limits[0] >= limits[1]:
         doc.fail(("knee_limits_deg",), f"knee_limits_deg = {limits} must be [lowest, highest] with lowest < highest")
+    experimenter = values["experimenter"]
+    if experimenter is not None:
+        experimenter = check_mapping(doc, ("experimenter",), experimenter, list(EXPERIMENTER_KEYS))["port"]
     if stimulator["port"] == sensors["port"]:
         doc.fail(("sensors", "port"), f"sensors.port = {sensors['port']!r} is the stimulator's port too")
     return SerialRigConfig(stimulator_port=stimulator["port"], sensors_port=sensors["port"],
@@ -101,4 +121,6 @@ def make_serial_description(doc, values: dict) -> SerialRigConfig:
                            lever_m=load_cell["moment_arm_m"], quadriceps_channel=stimulator["channel"],
                            zero_counts=sensors["encoder_zero_counts"], load_cell_offset=load_cell["offset"],
                            stale_ms=sensors["stale_ms"], ceiling_mA=values["ceiling_mA"],
-                           slew_mA_per_s=values["slew_mA_per_s"], knee_limits_deg=(limits[0], limits[1]))
+                           slew_mA_per_s=values["slew_mA_per_s"], knee_limits_deg=(limits[0], limits[1]),
+                           experimenter_port=experimenter, prompt_timeout_s=values["prompt_timeout_s"],
+                           lock_tolerance_deg=values["lock_tolerance_deg"])

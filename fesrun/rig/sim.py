@@ -110,6 +110,14 @@ class SimPlant:
         self.locked = True
         self._apply_arm(self.t)
 
+    @property
+    def arm_settled_s(self) -> float:
+        """Plant time at which the arm's move to its lock angle ends (now, if it isn't moving)."""
+        if self._move is None:
+            return self.t
+        t0, _, _, duration = self._move
+        return t0 + duration
+
     def release(self) -> None:
         """Let go of the shank: from now on it moves under its own torques."""
         self.locked = False
@@ -223,12 +231,19 @@ class SimFixture:
     def release(self) -> None:
         self.plant.release()
 
+    hold, let_go = lock, release                # (the simulated arm holds the leg for a drop too)
+
 
 class SimDisturbance:
     """An external torque on the shank: the experimenter tapping the arm (section 4.3, Fig. 4.4)."""
 
+    measured = True
+
     def __init__(self, plant: SimPlant):
         self.plant = plant
+
+    def announce(self, pulses: list) -> None:
+        return None
 
     def set_torque(self, torque_Nm: float) -> None:
         """Apply ``torque_Nm`` (extension positive) from now on; 0 removes it."""

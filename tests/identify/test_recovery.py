@@ -20,7 +20,7 @@ from fesrun.protocol.schema import builtin_protocol
 from fesrun.experiments.identify import prepare_identify, run_identify
 from fesrun.io.subjects import find_virtual_subject, load_subject, save_subject
 from fesrun.models.subject import Stimulation
-from fesrun.analysis.plant_comparison import compare
+from fesrun.analysis.plant_comparison import recovery_failures
 
 VIRTUAL = ["P1", "P2", "P3", "SCI1"]
 
@@ -32,37 +32,8 @@ def identify(plant_path, protocol, tmp_path, seed):
 
 
 def check_recovery(identified, plant):
-    c = compare(identified, plant)
-    failures = []
-
-    def rel(name, tol):
-        err = c.relative_error(name)
-        if not err <= tol:
-            failures.append(f"{name}: relative error {err:.3%} > {tol:.0%}")
-
-    for name in ("Ta", "T_f", "T_r"):
-        rel(name, 0.05)
-    rel("alpha", 0.10)
-    mu_true, mu_fit = plant.fatigue.mu_min, identified.fatigue.mu_min
-    if not abs(mu_fit - mu_true) <= max(0.05 * mu_true, 0.005):
-        failures.append(f"mu_min: {mu_fit:.4g} vs {mu_true:.4g}")
-    for name in ("threshold_mA", "saturation_mA"):
-        fitted, true = getattr(identified.stimulation, name), getattr(plant.stimulation, name)
-        if not abs(fitted - true) <= 1.0:
-            failures.append(f"{name}: {fitted:.2f} vs {true:.2f} mA")
-    # the torque-length check, written out here rather than trusting compare() alone
-    phi = np.radians(np.linspace(0.0, 90.0, 91))
-    tl_err = np.max(np.abs(torque_length(phi, identified.knee) - torque_length(phi, plant.knee)))
-    if not tl_err <= 0.03 * np.max(torque_length(phi, plant.knee)):
-        failures.append(f"torque-length error {tl_err:.2f} N m")
-    if not c.static_torque_error_Nm <= 0.5:
-        failures.append(f"static torque error {c.static_torque_error_Nm:.3f} N m")
-    if not c.pendulum_rms_deg <= 2.0:
-        failures.append(f"pendulum prediction {c.pendulum_rms_deg:.2f} deg RMS")
-    if not c.sinusoid_rms_deg <= 2.0:
-        failures.append(f"sinusoid prediction {c.sinusoid_rms_deg:.2f} deg RMS")
+    failures = recovery_failures(identified, plant)
     assert not failures, "; ".join(failures)
-    return c
 
 
 @pytest.mark.parametrize("name", VIRTUAL)

@@ -79,4 +79,4 @@ def figure(fig, session, step) -> bool:
 KIND = StepKind(
     name="pendulum", source="Test 4, 2.2.5", summary="pendulum drops: the leg is held near extension and let go",
     keys=KEYS, phases=("hold", "swing"), compile=compile_plan, provides=frozenset({"inertia"}), fit=fit,
-    figures=(StepFigure("pendulum", 4.8, figure),))
+    figures=(StepFigure("pendulum", 4.8, figure),), by_hand=True)

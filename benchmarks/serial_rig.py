@@ -1,0 +1,165 @@
+"""The serial rig against its emulators, in real time: the built-in identification, then a 30 s NMPC trial.
+
+What the hardware issue asks to show: the real drivers (RehaStim2 over ScienceMode2, fesrun's
+sensor board) on pseudo-terminals, a virtual participant behind the emulators in wall-clock time,
+and the emulated lab's scripted experimenter answering the steps that need hands (locks, holds
+and drops, weights). Printed, for the emulated rig and, in the same run, for the simulated rig on
+the same virtual participant and seed:
+
+* the loop: samples, missed deadlines, late p99, jitter p99 (|period - 10 ms|), control_ms p99;
+* the identification: the time it took (the protocol's own time plus the experimenter's waits),
+  how many requests were answered, every fitted value against the plant's, and the tolerances of
+  tests/identify/test_recovery.py (fesrun.analysis.plant_comparison.recovery_failures);
+* the trial: RMS and SSRMS error of the NMPC on the subject file each identification wrote.
+
+    .venv/bin/python benchmarks/serial_rig.py                          # P1, protocols/identify.yaml: ~23 min
+    .venv/bin/python benchmarks/serial_rig.py --protocol protocols/demo.yaml   # shorter
+    .venv/bin/python benchmarks/serial_rig.py --figure docs/figures/serial-loop.png
+
+Everything here is SIMULATED: an emulated rig with a virtual participant, not a person.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from fesrun.analysis.plant_comparison import compare, recovery_failures
+from fesrun.experiments.identify import prepare_identify, run_identify
+from fesrun.experiments.trial import prepare_trial, run_trial
+from fesrun.io.store import open_session
+from fesrun.io.subjects import find_virtual_subject, load_subject
+from fesrun.protocol.schema import builtin_protocol
+from fesrun.rig.emulated_lab import EmulatedLab
+
+SEED = 11
+
+
+def periods_ms(path: Path) -> np.ndarray:
+    """Every sample's wall-clock period in a session file (NaN-free), ms."""
+    session = open_session(path)
+    parts = [np.asarray(step.columns["period_ms"], float) for step in session.steps.values()]
+    values = np.concatenate(parts) if parts else np.zeros(0)
+    return values[np.isfinite(values)]
+
+
+def loop_figures(path: Path, deadlines: dict, rate_Hz: float = 100.0) -> dict:
+    period = periods_ms(path)
+    jitter = np.abs(period - 1e3 / rate_Hz)
+    return {"samples": int(period.size), "missed": deadlines.get("missed"), "late_p99_ms": deadlines.get("late_p99_ms"),
+            "jitter_p99_ms": round(float(np.percentile(jitter, 99)), 3) if period.size else None,
+            "jitter_max_ms": round(float(jitter.max()), 3) if period.size else None}
+
+
+def identification(plant_path: Path, protocol: Path, tmp: Path, emulated: bool) -> dict:
+    """Identify the plant on the emulated rig (through the drivers) or on the simulated rig."""
+    plant = load_subject(plant_path)
+    subjects, results = tmp / "subjects", tmp / "results"
+    subjects.mkdir(parents=True)
+    out: dict = {}
+    t0 = time.monotonic()
+    if emulated:
+        # a person's first session: a subject file with their limit and pulse train only
+        s = plant.stimulation
+        (subjects / "P1.yaml").write_text(f"id: P1\nstimulation: {{max_mA: {s.max_mA:g}, frequency_Hz: "
+                                          f"{s.frequency_Hz:g}, pulse_width_us: {s.pulse_width_us:g}}}\n")
+        with EmulatedLab(plant, seed=SEED) as lab:
+            (tmp / "rig.yaml").write_text(lab.rig_file())
+            outcome = run_identify(prepare_identify("P1", protocol, subjects_dir=subjects, results_dir=results,
+                                                    rig_path=tmp / "rig.yaml", seed=SEED))
+            out["requests"] = len(lab.experimenter.device.log)
+    else:
+        outcome = run_identify(prepare_identify("P1", protocol, plant_path=plant_path, subjects_dir=subjects,
+                                                results_dir=results, seed=SEED))
+    out["wall_s"] = round(time.monotonic() - t0, 1)
+    out["protocol_s"] = round(outcome.protocol_time_s, 1)
+    out["loop"] = loop_figures(outcome.results_path, outcome.deadlines)
+    out["failures"] = recovery_failures(outcome.subject, plant)
+    out["params"] = {name: (ident, true) for _, name, _, ident, true in compare(outcome.subject, plant).rows}
+    out["subject_path"] = outcome.subject_path
+    out["results_path"] = outcome.results_path
+    return out
+
+
+def trial(plant_path: Path, subject_dir: Path, tmp: Path, emulated: bool, protocol: Path) -> dict:
+    plant = load_subject(plant_path)
+    if emulated:
+        with EmulatedLab(plant, seed=SEED + 1) as lab:
+            (tmp / "trial-rig.yaml").write_text(lab.rig_file())
+            outcome = run_trial(prepare_trial("nmpc", "P1", protocol, subjects_dir=subject_dir,
+                                              results_dir=tmp / "results", rig_path=tmp / "trial-rig.yaml",
+                                              seed=SEED + 1))
+    else:
+        outcome = run_trial(prepare_trial("nmpc", "P1", protocol, plant_path=plant_path, subjects_dir=subject_dir,
+                                          results_dir=tmp / "results", seed=SEED + 1))
+    m = outcome.metrics
+    return {"rms_deg": m.get("rms_deg"), "ssrms_deg": m.get("ssrms_deg"),
+            "control_ms_p99": (m.get("control_ms") or {}).get("p99"),
+            "loop": loop_figures(outcome.results_path, outcome.deadlines), "results_path": outcome.results_path}
+
+
+def figure(path: Path, emulated_sessions: list[Path]) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.2), constrained_layout=True)
+    for ax, session, what in zip(axes, emulated_sessions, ("identification", "NMPC trial, 30 s")):
+        period = periods_ms(session)
+        ax.hist(period, bins=np.linspace(7.0, 13.0, 121), color="C0")
+        ax.set_yscale("log")
+        ax.set_xlabel("loop period (ms), 10 ms asked")
+        ax.set_ylabel("samples")
+        jitter = np.percentile(np.abs(period - 10.0), 99)
+        ax.set_title(f"{what}: {period.size} samples, jitter p99 {jitter:.2f} ms", fontsize=9)
+    fig.suptitle("SIMULATED: the serial rig's loop against its emulators (pseudo-terminals, real time)", fontsize=10)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--protocol", type=Path, default=builtin_protocol("identify"))
+    parser.add_argument("--trial", type=Path, default=Path("protocols/tracking-30s.yaml"))
+    parser.add_argument("--figure", type=Path, default=None)
+    args = parser.parse_args()
+    plant_path = find_virtual_subject("P1")
+    report = {}
+    with tempfile.TemporaryDirectory() as tmp_name:
+        tmp = Path(tmp_name)
+        for emulated in (False, True):
+            rig = "emulated" if emulated else "simulated"
+            print(f"identifying P1 on the {rig} rig ({args.protocol})...", file=sys.stderr, flush=True)
+            ident = identification(plant_path, args.protocol, tmp / rig, emulated)
+            print(f"NMPC trial on the {rig} rig ({args.trial})...", file=sys.stderr, flush=True)
+            report[rig] = {"identify": ident,
+                           "trial": trial(plant_path, ident["subject_path"].parent, tmp / rig, emulated, args.trial)}
+        if args.figure is not None:
+            figure(args.figure, [report["emulated"]["identify"]["results_path"],
+                                 report["emulated"]["trial"]["results_path"]])
+    print("SIMULATED (a virtual participant behind emulated devices; no person)")
+    for rig, r in report.items():
+        i, t = r["identify"], r["trial"]
+        print(f"\n{rig} rig")
+        print(f"  identification: {i['protocol_s']} s of protocol in {i['wall_s']} s wall"
+              + (f", {i['requests']} experimenter requests/cues" if "requests" in i else ""))
+        print(f"    loop: {json.dumps(i['loop'])}")
+        print(f"    recovery (tests' tolerances): {'all within' if not i['failures'] else '; '.join(i['failures'])}")
+        print(f"  NMPC trial: RMS {t['rms_deg']:.2f} deg, SSRMS {t['ssrms_deg']:.2f} deg, control_ms p99 "
+              f"{t['control_ms_p99']}")
+        print(f"    loop: {json.dumps(t['loop'])}")
+    print("\nfitted values, simulated rig / emulated rig / plant:")
+    sim, emu = report["simulated"]["identify"]["params"], report["emulated"]["identify"]["params"]
+    for name, (value, true) in sim.items():
+        other = emu.get(name, (float("nan"), true))[0]
+        print(f"  {name:>14} {value:12.5g} {other:12.5g} {true:12.5g}   "
+              f"({100 * abs(value - true) / abs(true or 1):5.2f} % / {100 * abs(other - true) / abs(true or 1):5.2f} %)")
+
+
+if __name__ == "__main__":
+    main()
