@@ -53,6 +53,7 @@ def loop_figures(path: Path, deadlines: dict, rate_Hz: float = 100.0) -> dict:
     period = periods_ms(path)
     jitter = np.abs(period - 1e3 / rate_Hz)
     return {"samples": int(period.size), "missed": deadlines.get("missed"), "late_p99_ms": deadlines.get("late_p99_ms"),
+            "late_max_ms": deadlines.get("late_max_ms"),
             "jitter_p99_ms": round(float(np.percentile(jitter, 99)), 3) if period.size else None,
             "jitter_max_ms": round(float(jitter.max()), 3) if period.size else None}
 
@@ -145,14 +146,17 @@ def main() -> None:
     print("SIMULATED (a virtual participant behind emulated devices; no person)")
     for rig, r in report.items():
         i, t = r["identify"], r["trial"]
+        paced = rig == "emulated"           # (the simulated rig runs as fast as it can: no wall-clock loop)
         print(f"\n{rig} rig")
         print(f"  identification: {i['protocol_s']} s of protocol in {i['wall_s']} s wall"
               + (f", {i['requests']} experimenter requests/cues" if "requests" in i else ""))
-        print(f"    loop: {json.dumps(i['loop'])}")
+        if paced:
+            print(f"    loop: {json.dumps(i['loop'])}")
         print(f"    recovery (tests' tolerances): {'all within' if not i['failures'] else '; '.join(i['failures'])}")
         print(f"  NMPC trial: RMS {t['rms_deg']:.2f} deg, SSRMS {t['ssrms_deg']:.2f} deg, control_ms p99 "
-              f"{t['control_ms_p99']}")
-        print(f"    loop: {json.dumps(t['loop'])}")
+              f"{t['control_ms_p99']:.3f}")
+        if paced:
+            print(f"    loop: {json.dumps(t['loop'])}")
     print("\nfitted values, simulated rig / emulated rig / plant:")
     sim, emu = report["simulated"]["identify"]["params"], report["emulated"]["identify"]["params"]
     for name, (value, true) in sim.items():

@@ -329,7 +329,8 @@ def trial(
     json_out: Annotated[bool, typer.Option("--json", help="Print one JSON object with the metrics on stdout "
                                                           "(rms_deg, ssrms_deg, rms_current_mA, results_file, "
                                                           "control_ms {median, p99, max}, deadlines {missed, "
-                                                          "late_p99_ms}, simulated...) and nothing else.")] = False,
+                                                          "late_p99_ms, late_max_ms, and on a wall-clock rig "
+                                                          "jitter_p99_ms}, simulated...) and nothing else.")] = False,
 ) -> None:
     """Run a closed-loop trial."""
     _trial(controller, subject, protocol, plant, seed, realtime, subjects, results, rig, set_, json_out, leg)

@@ -211,6 +211,8 @@ def trial_table(step_metrics: dict, deadlines: dict | None = None, title: str = 
     if deadlines:
         table.add_row("(the run)", "samples that started late", str(deadlines["missed"]), "")
         table.add_row("", "how late, 99th percentile", f"{deadlines['late_p99_ms']:.3f}", "ms")
+        if deadlines.get("late_max_ms") is not None:
+            table.add_row("", "how late, at most", f"{deadlines['late_max_ms']:.3f}", "ms")
         if deadlines.get("jitter_p99_ms") is not None:
             table.add_row("", "loop period jitter, 99th percentile", f"{deadlines['jitter_p99_ms']:.3f}", "ms")
     return table

@@ -68,9 +68,11 @@ class BoardDevice:
                     result = -3
                 elif enabled and self.emergency_stop:
                     result = -3
-                else:
-                    self.motor_current_mA, self.motor_enabled = (current, True) if enabled else (0, False)
+                elif enabled:
+                    self.motor_current_mA, self.motor_enabled = current, True
                     self._last_motor_s = now_s
+                else:
+                    self._motor_off(now_s, "disabled by the host")
         else:
             result = -1
         return [self._own(Kind.ACK, Ack(item.seq, result).payload())]

@@ -8,7 +8,14 @@ It stops the run (:class:`fesrun.errors.DeviceError`) when the board's data can'
 * **stale** -- no new sample for ``stale_s`` (the stream stopped, the cable came out);
 * **frozen** -- samples keep coming but the board's clock does not advance;
 * **lost** -- more than ``max_lost`` samples missing in a row (a gap in ``seq``);
-* the board's own **status**: the emergency switch, an encoder or load-cell fault.
+* the board's own **status**: the emergency switch, an encoder, load-cell or motor fault.
+
+On a hybrid rig it is also the knee motor's drive (:meth:`BoardSensors.set_current_mA`, behind
+:class:`fesrun.rig.motor.SafeMotor`): a MOTOR_COMMAND never waits; its ACK is checked by the
+next :meth:`~BoardSensors.read`, and a refusal or an ACK missing for ``ack_s`` stops the run. The
+board itself switches the motor off 100 ms after its last command (docs/board-protocol.md), so a
+host that stops commanding -- a prompt, a crash -- leaves no torque on. :meth:`BoardSensors.stop`
+disables the drive and waits for the board to confirm it.
 
 Every gap and duplicate is counted in :attr:`BoardSensors.counts` for the session file.
 """
@@ -51,6 +58,9 @@ class BoardSensors:
     _last_seq: int | None = None
     _last_arrival_s: float = 0.0
     _same_time: int = 0
+    ack_s: float = 0.1
+    _motor_pending: dict = field(default_factory=dict)     # MOTOR_COMMAND seq -> when it was sent (clock)
+    _motor_on: bool = False
 
     def open(self) -> None:
         """Open the port, ask HELLO (check the encoder's resolution), start the stream."""
@@ -77,6 +87,36 @@ class BoardSensors:
         """True when the board said it is an emulator (its HELLO's EMULATED feature): no person is on the rig."""
         return self.hello is not None and bool(self.hello.features & board.Feature.EMULATED)
 
+    @property
+    def has_motor(self) -> bool:
+        """True when the board's HELLO says it drives a motor."""
+        return self.hello is not None and bool(self.hello.features & board.Feature.MOTOR)
+
+    def set_current_mA(self, current_mA: int) -> int:
+        """Command the motor's current (mA, signed; the drive enabled) without waiting; return it as applied."""
+        current = max(-32767, min(32767, int(current_mA)))
+        seq = self._send(Kind.MOTOR_COMMAND, board.motor_command_payload(current, True))
+        self._motor_pending[seq] = self.clock()
+        self._motor_on = True
+        return current
+
+    def stop(self) -> None:
+        """Disable the motor and wait (up to 3 tries of ``ack_s``) for the board's ACK; raise if none comes."""
+        if self._port is None or not self._motor_on:
+            return
+        for _ in range(3):
+            seq = self._send(Kind.MOTOR_COMMAND, board.motor_command_payload(0, False))
+            try:
+                self._wait(lambda p: p.kind == Kind.ACK and board.Ack.parse(p.payload).acked_seq == seq,
+                           "the acknowledgement of the motor's stop", self.ack_s)
+            except DeviceError:
+                continue
+            self._motor_on = False
+            self._motor_pending.clear()
+            return
+        raise DeviceError("the sensor board did not confirm the motor's stop (3 tries): the motor may still be "
+                          "driven until the board's own 100 ms timeout")
+
     def close(self) -> None:
         """Stop the stream (the board switches its motor off with it) and close the port."""
         if self._port is None:
@@ -95,13 +135,20 @@ class BoardSensors:
         for packet in self._packets():
             if packet.kind == Kind.SAMPLE:
                 self._take(board.Sample.parse(packet.payload), packet.seq, now)
+            elif packet.kind == Kind.ACK:
+                ack = board.Ack.parse(packet.payload)
+                if self._motor_pending.pop(ack.acked_seq, None) is not None and ack.result != 0:
+                    raise DeviceError(f"the sensor board refused a motor command (result {ack.result})")
+        if self._motor_pending and now - min(self._motor_pending.values()) > self.ack_s:
+            raise DeviceError(f"the sensor board did not acknowledge a motor command within {1e3 * self.ack_s:.0f} ms")
         if self._last is None or now - self._last_arrival_s > self.stale_s:
             raise DeviceError(f"no sensor sample for {1e3 * (now - self._last_arrival_s):.0f} ms (more than "
                               f"{1e3 * self.stale_s:.0f} ms): the board's stream stopped or its cable is out")
         status = self._last.status
         for flag, what in ((Status.EMERGENCY_STOP, "the emergency switch is pressed"),
                            (Status.ENCODER_FAULT, "the board reports an encoder fault"),
-                           (Status.LOAD_CELL_FAULT, "the board reports a load-cell fault")):
+                           (Status.LOAD_CELL_FAULT, "the board reports a load-cell fault"),
+                           (Status.MOTOR_FAULT, "the board reports a motor fault")):
             if status & flag:
                 raise DeviceError(what)
         return Reading(self.now(), self._last.encoder_counts, (self._last.load_cell_raw - self.offset) * self.N_per_unit)
@@ -151,15 +198,19 @@ class BoardSensors:
                 out.append(item)
         return out
 
-    def _wait(self, wanted, what: str) -> BoardPacket:
-        """Wait up to HELLO_s for a packet ``wanted(p)`` accepts (opening only)."""
-        deadline = self.clock() + HELLO_s
+    def _wait(self, wanted, what: str, timeout_s: float = HELLO_s) -> BoardPacket:
+        """Wait up to ``timeout_s`` for a packet ``wanted(p)`` accepts (opening and stopping only)."""
+        deadline = self.clock() + timeout_s
         while self.clock() < deadline:
             for packet in self._packets():
                 if wanted(packet):
                     return packet
+                if packet.kind == Kind.SAMPLE and self._last is not None:
+                    # (kept unchecked, so that the stream's next read counts from here, not a false gap)
+                    self._last, self._last_seq = board.Sample.parse(packet.payload), packet.seq
+                    self._last_arrival_s = self.clock()
             time.sleep(0.001)
-        raise DeviceError(f"the sensor board on {self.url} did not send {what} within {HELLO_s:g} s")
+        raise DeviceError(f"the sensor board on {self.url} did not send {what} within {timeout_s:g} s")
 
     def _command(self, kind: Kind, payload: bytes) -> None:
         """Send a command and wait (opening only, never in the loop) for its ACK; raise on a refusal."""

@@ -111,6 +111,18 @@ class PtyEmulator:
         for packet in out:
             os.write(self._master, self.wire.encode(packet))
 
+    def send_later(self, packet, delay_s: float) -> None:
+        """Put ``packet`` on the wire ``delay_s`` from now (a late answer), from a timer thread."""
+        def send():
+            if not self._stop.is_set():
+                try:
+                    os.write(self._master, self.wire.encode(packet))
+                except OSError:
+                    pass
+        timer = threading.Timer(delay_s, send)
+        timer.daemon = True
+        timer.start()
+
     def close(self) -> None:
         """Stop the device's thread and close the pseudo-terminal."""
         self._stop.set()

@@ -14,7 +14,10 @@ and checked against what is outstanding. An acknowledgement lost while the devic
 answering is superseded by the next update's; a device silent for 100 ms is asked
 GetStimulationMode and sent the newest update again (§2.3); silence for another 100 ms, a negative result, a
 StimulationError (electrode, emergency switch, module) or a new Init (the device's watchdog fired)
-raises :class:`fesrun.errors.DeviceError`, which stops the run -- stimulation first.
+raises :class:`fesrun.errors.DeviceError`, which stops the run -- stimulation first. An answer that
+comes after its command was given up on is *late*; :data:`MAX_LATE_IN_A_ROW` of them in a row (a
+device answering every update later than its 100 ms: the host no longer knows what it applies
+now) raise too. Resent, superseded, late answers and damaged frames are counted (:attr:`counts`).
 
 A keep-alive thread sends Watchdog whenever nothing was sent for :data:`KEEPALIVE_s` (well inside
 the device's 1.2 s), whatever the protocol does: a rest, a prompt to the experimenter, a slow fit.
@@ -35,6 +38,8 @@ from .sciencemode2 import Command, Mode, Packet, Result
 BAUD = 460800
 KEEPALIVE_s = 0.3               # the longest silence on the link (the device's watchdog: 1.2 s)
 HANDSHAKE_s = 2.0               # waiting for the device's Init (it repeats it every 0.5 s)
+MAX_LATE_IN_A_ROW = 10          # update answers later than the response time, in a row, that stop the run
+FORGET_s = 1.0                  # a command given up on this long ago is forgotten (packet numbers wrap at 256)
 
 
 @dataclass
@@ -73,6 +78,7 @@ class RehaStim2:
     mode: Mode | None = None                    # None: closed
     frequency_Hz: float = float("nan")          # the pulse frequency the device runs
     log: list = field(default_factory=list)     # (time, what), for the session file and faults
+    counts: dict = field(default_factory=lambda: {"superseded": 0, "resent": 0, "late": 0, "bad_frames": 0})
     _port: object = None
     _parser: sm2.FrameParser = field(default_factory=sm2.FrameParser)
     _number: int = 0
@@ -85,6 +91,8 @@ class RehaStim2:
     _fault: str | None = None                   # set by the keep-alive thread; raised by the loop
     _last_update_ack_s: float = float("-inf")   # when the device last acknowledged an update
     _suspect_s: float | None = None             # when a silence about updates was first noticed
+    _given_up: dict = field(default_factory=dict)        # packet number -> sent time, of commands given up on
+    _late_in_a_row: int = 0
 
     # -- the link -------------------------------------------------------------------------------
 
@@ -189,6 +197,8 @@ class RehaStim2:
         for packet in self._read():
             self._handle(packet)
         now = self.clock()
+        for number in [n for n, sent in self._given_up.items() if now - sent > FORGET_s]:
+            del self._given_up[number]
         overdue = sorted((p for p in self._outstanding.values() if now - p.sent_s > self.response_timeout_s),
                          key=lambda p: p.sent_s)
         if not overdue:
@@ -198,6 +208,8 @@ class RehaStim2:
             # wire. An update is superseded by the newer ones; any other command is sent again.
             for pending in overdue:
                 del self._outstanding[pending.packet.number]
+                self._given_up[pending.packet.number] = pending.sent_s
+                self.counts["superseded"] += 1
                 if pending.packet.command != Command.START_CHANNEL_LIST_MODE:
                     self._send(Packet(self._next_number(), pending.packet.command, pending.packet.data), True)
             return
@@ -207,9 +219,11 @@ class RehaStim2:
             latest = overdue[-1]
             for pending in overdue:
                 del self._outstanding[pending.packet.number]
+                self._given_up[pending.packet.number] = pending.sent_s
             self._send(Packet(self._next_number(), Command.GET_STIMULATION_MODE, b""), expect_ack=False)
             self._send(Packet(self._next_number(), latest.packet.command, latest.packet.data), expect_ack=True)
             self.log.append((now, f"resent command {latest.packet.command} (no acknowledgement)"))
+            self.counts["resent"] += 1
         elif now - self._suspect_s > self.response_timeout_s:
             raise DeviceError(f"the stimulator did not acknowledge command {overdue[-1].packet.command} twice "
                               f"within {self.response_timeout_s * 1e3:.0f} ms: link lost?")
@@ -230,7 +244,14 @@ class RehaStim2:
             raise DeviceError(f"the stimulator did not know command {packet.data[:1].hex()}")
         pending = self._outstanding.pop(packet.number, None)
         if pending is None:
-            return                              # an answer to a command already given up on (or a probe's)
+            if self._given_up.pop(packet.number, None) is not None:
+                self.counts["late"] += 1        # an answer to a command already given up on
+                self._late_in_a_row += 1
+                if self._late_in_a_row >= MAX_LATE_IN_A_ROW:
+                    raise DeviceError(f"the stimulator answered {self._late_in_a_row} updates in a row later than "
+                                      f"{self.response_timeout_s * 1e3:.0f} ms: it did not acknowledge them in time, "
+                                      f"and what it applies now is unknown")
+            return                              # (or a probe's answer: GetStimulationMode's)
         result = sm2.ack_result(packet.data)
         if result != Result.OK:
             name = Result(result).name if result in Result._value2member_map_ else str(result)
@@ -238,7 +259,7 @@ class RehaStim2:
         if pending.packet.command == Command.START_CHANNEL_LIST_MODE:
             # The device holds this update's values: the older updates' answers no longer matter, and
             # the link is known to carry updates both ways.
-            self._last_update_ack_s, self._suspect_s = self.clock(), None
+            self._last_update_ack_s, self._suspect_s, self._late_in_a_row = self.clock(), None, 0
             for number, older in list(self._outstanding.items()):
                 if older.packet.command == Command.START_CHANNEL_LIST_MODE and older.sent_s <= pending.sent_s:
                     del self._outstanding[number]
@@ -271,7 +292,10 @@ class RehaStim2:
             chunk = self._port.read(self._port.in_waiting or 1)
         except Exception as exc:
             raise DeviceError(f"reading from the stimulator failed: {exc}") from None
-        return [p for p in self._parser.feed(chunk) if isinstance(p, Packet)]
+        items = self._parser.feed(chunk)
+        packets = [p for p in items if isinstance(p, Packet)]
+        self.counts["bad_frames"] += len(items) - len(packets)
+        return packets
 
     def _wait(self, wanted, deadline_s: float, what: str) -> Packet:
         """Wait (handshakes and stops only, never in the loop) for a packet ``wanted(p)`` accepts."""

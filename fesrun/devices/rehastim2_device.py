@@ -50,6 +50,11 @@ class RehaStim2Device:
             self._next_init_s = now_s + sm2.INIT_REPEAT_s
         return out
 
+    def expire_watchdog(self) -> None:
+        """A fault to inject: the next :meth:`tick` finds no valid packet for 1.2 s (stops, resets, sends Init)."""
+        if self._last_valid_s is not None:
+            self._last_valid_s -= 2 * sm2.WATCHDOG_TIMEOUT_s
+
     def fail(self, error: sm2.StimulationError, now_s: float) -> list[Packet]:
         """An electrode or module error, or the emergency switch: stimulation stops, back to start mode (§4)."""
         self._stop(now_s, f"stimulation error {error.name}")

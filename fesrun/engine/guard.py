@@ -95,7 +95,7 @@ def stop_reason(exc: BaseException) -> str:
 def _close_aborted(rig: Rig, store: SessionStore, reason: str) -> str:
     """Close the session file as ``aborted`` (stimulation is already off); return what became of its samples."""
     try:
-        store.set_attrs(clamp_counts=rig.clamp_counts())
+        store.set_attrs(clamp_counts=rig.clamp_counts(), link_counts=rig.link_counts())
     except Exception:
         pass                                            # (a full disk: the status and reason matter more)
     try:

@@ -145,14 +145,15 @@ def _short_switch_interval() -> Iterator[None]:
 
 def deadline_summary(late_ms: list[np.ndarray], period_ms: list[np.ndarray] | None = None,
                      dt_ms: float | None = None) -> dict:
-    """Return ``{missed, late_p99_ms, jitter_p99_ms}`` from every step's ``late_ms`` and ``period_ms``.
+    """Return ``{missed, late_p99_ms, late_max_ms, jitter_p99_ms}`` from every step's ``late_ms`` and ``period_ms``.
 
     The jitter is how far the loop's wall-clock period strays from the sample interval ``dt_ms``
     (meaningful on a rig paced by the wall clock; as fast as it goes, the period is the work's).
     """
     late = np.concatenate(late_ms) if late_ms else np.zeros(0)
     out = {"missed": int(np.count_nonzero(late > 0.0)),
-           "late_p99_ms": float(np.percentile(late, 99)) if late.size else 0.0}
+           "late_p99_ms": float(np.percentile(late, 99)) if late.size else 0.0,
+           "late_max_ms": float(late.max()) if late.size else 0.0}
     if period_ms is not None and dt_ms is not None:
         periods = np.concatenate(period_ms) if period_ms else np.zeros(0)
         periods = periods[np.isfinite(periods)]
@@ -193,12 +194,14 @@ def run_session(setup: SessionSetup, experiment: Experiment, progress: ProgressF
             periods.append(np.array(record.view()["period_ms"], dtype=float))
             experiment.after_step(step, plan, record, rig, store)
         rig.stop()
-        deadlines = deadline_summary(late, periods, protocol.dt_s * 1e3)
+        # (the jitter means something only where the wall clock paces the loop: a real rig, --realtime)
+        paced = setup.inputs.realtime or not RIG_KINDS[setup.rig.kind].simulated
+        deadlines = deadline_summary(late, periods if paced else None, protocol.dt_s * 1e3)
         store.set_attrs(deadlines=deadlines)
         experiment.finish(rig, store)
     with held_signals():                        # a Ctrl-C now must not leave the finished session "running"
         clamp_counts = rig.clamp_counts()
-        store.set_attrs(clamp_counts=clamp_counts)
+        store.set_attrs(clamp_counts=clamp_counts, link_counts=rig.link_counts())
         protocol_time = rig.clock.now()
         store.finish("complete")
     interrupted = take_deferred()

@@ -42,6 +42,8 @@ class LabSettings:
     quadriceps_channel: int = 1
     substep_s: float = 1e-3
     reaction_s: float = 0.25                    # the scripted experimenter's reaction time
+    motor_Nm_per_A: float | None = None         # a knee motor on the board (a hybrid rig), its torque constant
+    motor_max_current_A: float = 8.0
 
 
 class ScriptedExperimenter:
@@ -52,6 +54,7 @@ class ScriptedExperimenter:
 
     def __init__(self, plant: SimPlant, act, lever_m: float, reaction_s: float):
         self.plant, self.act, self.lever_m, self.reaction_s = plant, act, lever_m, reaction_s
+        self.tap_Nm = 0.0                       # the hand's torque on the shank now, extension positive
         self._due: list = []                    # (wall time, request) not yet acted on
         self._moving: tuple | None = None      # (request id, when the arm arrives: plant time) of a lock
         self.log: list = []                     # (wall time, what) for the tests
@@ -89,10 +92,9 @@ class ScriptedExperimenter:
         elif do == "mass":
             self.act(lambda plant: plant.set_added_mass(float(item["mass_kg"]), self.lever_m))
         elif do == "tap":
-            torque = float(item["torque_Nm"])
-            self.act(lambda plant: setattr(plant, "tau_ext_Nm", torque))
+            self.tap_Nm = float(item["torque_Nm"])
         elif do == "tap_end":
-            self.act(lambda plant: setattr(plant, "tau_ext_Nm", 0.0))
+            self.tap_Nm = 0.0
         return [] if ident is None else [{"done": ident}]
 
 
@@ -106,10 +108,10 @@ class EmulatedLab:
                                    settings.noise_N, np.random.default_rng(seed))
         self._t0 = time.monotonic()
         self.stimulator = PtyEmulator(RehaStim2Device())
-        self.board = PtyEmulator(BoardDevice(read_sensors=self._read, counts_per_rev=settings.counts_per_rev),
-                                 wire=BOARD)
-        self.experimenter = PtyEmulator(ScriptedExperimenter(self.plant, self._act, settings.lever_m,
-                                                             settings.reaction_s), wire=JSON_LINES)
+        self.hand = ScriptedExperimenter(self.plant, self._act, settings.lever_m, settings.reaction_s)
+        self.board = PtyEmulator(BoardDevice(read_sensors=self._read, counts_per_rev=settings.counts_per_rev,
+                                             has_motor=settings.motor_Nm_per_A is not None), wire=BOARD)
+        self.experimenter = PtyEmulator(self.hand, wire=JSON_LINES)
 
     def _act(self, fn):
         """Run ``fn(plant)`` while the board's thread can't advance the plant."""
@@ -121,6 +123,10 @@ class EmulatedLab:
         with self.stimulator.lock:
             current, _width = self.stimulator.device.outputs.get(self.settings.quadriceps_channel, (0, 0))
         self.plant.set_current(float(current))
+        # the shank's external torque: the scripted hand's tap and the knee motor's (the board's current now)
+        motor = self.board.device
+        motor_Nm = motor.motor_current_mA / 1e3 * self.settings.motor_Nm_per_A if motor.motor_enabled else 0.0
+        self.plant.tau_ext_Nm = self.hand.tap_Nm + motor_Nm
         self.plant.advance_to(max(self.plant.t, now_s - self._t0))
         reading = self._sensors.read()
         raw = round(reading.force_N / self.settings.N_per_unit + self.settings.offset)
@@ -133,7 +139,9 @@ class EmulatedLab:
                 f"stimulator: {{driver: rehastim2, port: {self.stimulator.port}, channel: {s.quadriceps_channel}}}\n"
                 f"sensors:\n  driver: board\n  port: {self.board.port}\n  encoder_counts_per_rev: {s.counts_per_rev}\n"
                 f"  load_cell: {{N_per_unit: {s.N_per_unit}, offset: {s.offset}, moment_arm_m: {s.lever_m}}}\n"
-                f"experimenter: {{port: {self.experimenter.port}}}   # the lab's scripted experimenter\n")
+                f"experimenter: {{port: {self.experimenter.port}}}   # the lab's scripted experimenter\n"
+                + (f"motor: {{driver: board, torque_constant_Nm_per_A: {s.motor_Nm_per_A}, "
+                   f"max_current_A: {s.motor_max_current_A}}}\n" if s.motor_Nm_per_A is not None else ""))
 
     def close(self) -> None:
         self.experimenter.close()

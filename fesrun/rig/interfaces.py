@@ -246,6 +246,10 @@ class Rig:
         """Return how often each safety layer changed a command, by reason (``{layer: {reason: n}}``)."""
         return {name: dict(layer.clamp_counts) for name, layer in self.safety_layers().items()}
 
+    def link_counts(self) -> dict:
+        """What its devices' links counted (lost, duplicated, damaged, resent...), by device; {} for a simulator."""
+        return {}
+
     def close(self) -> None:
         """Stop stimulation and every actuator, and release whatever the devices hold."""
         self.stop()

@@ -21,6 +21,7 @@ from typing import Iterator
 
 import numpy as np
 
+from ..actuators import KNEE_MOTOR, QUADRICEPS
 from ..devices.board_host import BoardSensors
 from ..devices.rehastim2 import RehaStim2
 from ..errors import DeviceError
@@ -30,6 +31,7 @@ from .experimenter import make_experimenter
 from .interfaces import Calibration, Rig, StimulationChannel
 from .kinds import RigInputs, RigKind
 from .manual import CuedTaps, ManualFixture
+from .motor import SafeMotor
 from .safety import SafeStimulator, StimulationLimits
 from .serial_config import SERIAL_RIG_KEYS, SerialRigConfig, make_serial_description
 
@@ -105,6 +107,10 @@ class SerialRig(Rig):
 
     ports: tuple = ()
 
+    def link_counts(self) -> dict:
+        stimulator, sensors = self.ports[0], self.ports[1]
+        return {"stimulator": dict(stimulator.counts), "sensors": dict(sensors.counts)}
+
     def close(self) -> None:
         try:
             self.stop()
@@ -139,7 +145,14 @@ def open_serial_rig(description: SerialRigConfig, inputs: RigInputs) -> SerialRi
     stimulator = SafeStimulator(device, limits, clock)
     calibration = Calibration(counts_per_rev=description.counts_per_rev, zero_counts=description.zero_counts,
                               lever_m=description.lever_m)
-    actuators = {name: StimulationChannel(name, stimulator, channel) for name, channel in description.actuators.items()}
+    actuators = {QUADRICEPS.name: StimulationChannel(QUADRICEPS.name, stimulator, description.quadriceps_channel)}
+    if description.motor is not None:
+        if not sensors.has_motor:
+            sensors.close()
+            device.close()
+            raise DeviceError(f"the rig file has a motor, and the sensor board on {description.sensors_port} says "
+                              f"it drives none (its HELLO has no MOTOR feature)")
+        actuators[KNEE_MOTOR.name] = SafeMotor(sensors, description.motor, clock)
     limited = AngleLimitedSensors(sensors, calibration, description.knee_limits_deg)
     try:
         experimenter = make_experimenter(description.experimenter_port)
@@ -149,8 +162,12 @@ def open_serial_rig(description: SerialRigConfig, inputs: RigInputs) -> SerialRi
         raise
 
     def silence() -> None:
+        """Before the experimenter acts: no stimulation, and the motor's drive disabled (not slewed to 0)."""
         for actuator in actuators.values():
-            actuator.send(0.0)
+            if isinstance(actuator, StimulationChannel):
+                actuator.send(0.0)
+            else:
+                actuator.stop()
 
     fixture = ManualFixture(experimenter, limited, lambda reading: calibration.knee_rad(reading.encoder_counts),
                             clock, silence, description.prompt_timeout_s, description.lock_tolerance_deg)

@@ -13,6 +13,7 @@ Example (``rigs/rehastim2.yaml``)::
     ceiling_mA: 100
     slew_mA_per_s: 2000
     prompt_timeout_s: 300          # the experimenter's longest answer (locking the arm...), s
+    motor: {driver: board, torque_constant_Nm_per_A: 2.0, max_current_A: 8, slew_A_per_s: 100}   # hybrid rigs
 
 Steps that need the experimenter (lock the arm, hang a weight, hold and drop the leg, tap) ask at
 fesrun's terminal (:mod:`fesrun.rig.manual`); an emulated lab names its scripted experimenter's
@@ -26,10 +27,11 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 from typing import ClassVar
 
-from ..actuators import QUADRICEPS
+from ..actuators import KNEE_MOTOR, QUADRICEPS
 from ..devices import sciencemode2 as sm2
 from ..io.yamlio import check_mapping
 from ..settings import Key
+from .motor import MotorLimits
 
 STIMULATOR_KEYS = (
     Key("driver", "str", required=True, choices=("rehastim2",), help="the stimulator's driver"),
@@ -49,6 +51,14 @@ SENSOR_KEYS = (
     Key("load_cell", "mapping", required=True, help="N_per_unit, offset, moment_arm_m"),
     Key("stale_ms", "number", default=50.0, lo=1.0, hi=1000.0, help="no new sample for this long stops the run, ms"),
 )
+MOTOR_KEYS = (
+    Key("driver", "str", required=True, choices=("board",), help="the motor's drive: the sensor board's motor output"),
+    Key("torque_constant_Nm_per_A", "number", required=True, lo=0.0, lo_open=True, hi=1000.0,
+        help="knee torque per ampere, gearing included, N m/A (positive current extends the knee)"),
+    Key("max_current_A", "number", required=True, lo=0.0, lo_open=True, hi=32.767,
+        help="the drive's highest current magnitude, A (the board's command is signed 16-bit mA)"),
+    Key("slew_A_per_s", "number", default=100.0, lo=0.001, hi=1e6, help="fastest change of the current, A/s"),
+)
 EXPERIMENTER_KEYS = (
     Key("port", "str", required=True, help="the scripted experimenter's port (an emulated lab's)"),
 )
@@ -60,6 +70,8 @@ SERIAL_RIG_KEYS = (
     Key("slew_mA_per_s", "number", default=2000.0, lo=1.0, hi=1e6, help="fastest current rise, mA/s"),
     Key("knee_limits_deg", "numbers", default=[-5.0, 120.0], lo=-30.0, hi=180.0, min_items=2,
         help="the knee angles the rig allows, deg (0 = full extension): outside them the run stops"),
+    Key("motor", "mapping", default=None, help="a hybrid rig's knee motor: driver: board, torque_constant_Nm_per_A, "
+                                               "max_current_A, slew_A_per_s"),
     Key("experimenter", "mapping", default=None,
         help="port: the emulated lab's scripted experimenter; leave out for the person at fesrun's terminal"),
     Key("prompt_timeout_s", "number", default=300.0, lo=1.0, hi=3600.0,
@@ -86,6 +98,7 @@ class SerialRigConfig:
     slew_mA_per_s: float = 2000.0
     knee_limits_deg: tuple[float, float] = (-5.0, 120.0)
     experimenter_port: str | None = None
+    motor: MotorLimits | None = None
     prompt_timeout_s: float = 300.0
     lock_tolerance_deg: float = 3.0
     current_resolution_mA: float = float(sm2.CURRENT_RESOLUTION_mA)   # the RehaStim2's 2 mA steps
@@ -93,8 +106,9 @@ class SerialRigConfig:
 
     @property
     def actuators(self) -> dict:
-        """The actuators it offers: the quadriceps, on its stimulator channel."""
-        return {QUADRICEPS.name: self.quadriceps_channel}
+        """The actuators it offers: the quadriceps, on its stimulator channel; the knee motor if it has one."""
+        motor = {KNEE_MOTOR.name: None} if self.motor is not None else {}
+        return {QUADRICEPS.name: self.quadriceps_channel, **motor}
 
     def as_dict(self) -> dict:
         """The description as the session file records it."""
@@ -111,6 +125,10 @@ def make_serial_description(doc, values: dict) -> SerialRigConfig:
     limits = values["knee_limits_deg"]
     if len(limits) != 2 or limits[0] >= limits[1]:
         doc.fail(("knee_limits_deg",), f"knee_limits_deg = {limits} must be [lowest, highest] with lowest < highest")
+    motor = values["motor"]
+    if motor is not None:
+        motor = check_mapping(doc, ("motor",), motor, list(MOTOR_KEYS))
+        motor = MotorLimits(motor["torque_constant_Nm_per_A"], motor["max_current_A"], motor["slew_A_per_s"])
     experimenter = values["experimenter"]
     if experimenter is not None:
         experimenter = check_mapping(doc, ("experimenter",), experimenter, list(EXPERIMENTER_KEYS))["port"]
@@ -122,5 +140,5 @@ def make_serial_description(doc, values: dict) -> SerialRigConfig:
                            zero_counts=sensors["encoder_zero_counts"], load_cell_offset=load_cell["offset"],
                            stale_ms=sensors["stale_ms"], ceiling_mA=values["ceiling_mA"],
                            slew_mA_per_s=values["slew_mA_per_s"], knee_limits_deg=(limits[0], limits[1]),
-                           experimenter_port=experimenter, prompt_timeout_s=values["prompt_timeout_s"],
+                           experimenter_port=experimenter, motor=motor, prompt_timeout_s=values["prompt_timeout_s"],
                            lock_tolerance_deg=values["lock_tolerance_deg"])

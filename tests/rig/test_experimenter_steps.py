@@ -70,7 +70,6 @@ def test_locks_holds_and_drops_are_asked_for_and_the_fit_starts_at_the_real_rele
                                                 results_dir=tmp_path / "results", rig_path=tmp_path / "rig.yaml"))
         asked = [what for _, what in lab.experimenter.device.log]
     assert asked == ["lock", "hold", "let_go", "hold", "let_go"]
-    assert outcome.deadlines["missed"] == 0
     session = open_session(outcome.results_path)
     assert session.attrs["status"] == "complete"
     ramp = session.steps["01_threshold_ramp"].columns

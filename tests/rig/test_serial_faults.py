@@ -20,6 +20,7 @@ from fesrun.experiments.trial import prepare_trial, run_trial
 from fesrun.io.store import open_session
 from fesrun.io.subjects import find_virtual_subject, load_subject
 from fesrun.rig.emulated_lab import EmulatedLab
+from fesrun.rig.lab_faults import EVENTS, LinkFaults
 
 SAMPLE_s = 0.01
 PROTOCOL = ("name: fault\nsample_rate_Hz: 100\nstimulation: {channel: 1, frequency_Hz: 35, pulse_width_us: 400, "
@@ -27,69 +28,21 @@ PROTOCOL = ("name: fault\nsample_rate_Hz: 100\nstimulation: {channel: 1, frequen
             "transient_s: [0, 1], ssrms_s: [1, 4]}\n")
 
 
-def electrode_error(lab: EmulatedLab) -> None:
-    lab.stimulator.inject(lambda device, now: device.fail(sm2.StimulationError.ELECTRODE_ERROR, now))
-
-
-def emergency_switch(lab: EmulatedLab) -> None:
-    with lab.board.lock:
-        lab.board.device.emergency_stop = True
-
-
-def frozen_sensors(lab: EmulatedLab) -> None:
-    def frozen(packet):
-        if packet.kind == board.Kind.SAMPLE:
-            sample = board.Sample.parse(packet.payload)
-            return [board.BoardPacket(packet.kind, packet.seq, board.Sample(1, sample.encoder_counts,
-                                                                            sample.load_cell_raw).payload())]
-        return [packet]
-    lab.board.outgoing = frozen
-
-
-def sensor_stream_lost(lab: EmulatedLab) -> None:
-    lab.board.outgoing = lambda packet: []
-
-
-def stimulator_silent(lab: EmulatedLab) -> None:
-    lab.stimulator.outgoing = lambda packet: []
-
-
-def negative_acknowledgement(lab: EmulatedLab) -> None:
-    def refuse(packet):
-        if packet.command == sm2.Command.START_CHANNEL_LIST_MODE_ACK:
-            return [sm2.Packet(packet.number, packet.command, sm2.ack_data(sm2.Result.PARAMETER_ERROR))]
-        return [packet]
-    lab.stimulator.outgoing = refuse
-
-
-def corrupted_acknowledgements(lab: EmulatedLab) -> None:
-    def corrupt(packet):
-        if packet.command == sm2.Command.START_CHANNEL_LIST_MODE_ACK:
-            wire = bytearray(sm2.encode_frame(packet))
-            wire[-2] ^= 0x01                            # the CRC no longer matches
-            return [("raw", bytes(wire))]
-        return [packet]
-    lab.stimulator.outgoing = corrupt
-
-
-def stimulator_unplugged(lab: EmulatedLab) -> None:
-    lab.stimulator.close()                              # the cable out: the port goes away
-
-
 FAULTS = [
     # fault, the reason's words, who turns stimulation off (the device itself, or the host's stop)
-    (electrode_error, "electrode error", "device"),
-    (emergency_switch, "emergency switch", "host"),
-    (frozen_sensors, "clock stood still", "host"),
-    (sensor_stream_lost, "no sensor sample", "host"),
-    (stimulator_silent, "did not acknowledge", "host"),
-    (negative_acknowledgement, "refused command 32: PARAMETER_ERROR", "host"),
-    (corrupted_acknowledgements, "did not acknowledge command 32 twice", "host"),
-    (stimulator_unplugged, "the stimulator failed", "nobody"),
+    ("electrode-error", "electrode error", "device"),
+    ("emergency-switch", "emergency switch", "host"),
+    ("frozen-sensors", "clock stood still", "host"),
+    ("lost-sensor-stream", "no sensor sample", "host"),
+    ("silent-stimulator", "did not acknowledge", "host"),
+    ("watchdog-expiry", "watchdog fired", "device"),
+    ("negative-acks", "refused command 32: PARAMETER_ERROR", "host"),
+    ("corrupted-acks", "did not acknowledge command 32 twice", "host"),
+    ("unplugged-stimulator", "the stimulator failed", "nobody"),
 ]
 
 
-@pytest.mark.parametrize("fault, reason, stopper", FAULTS, ids=[f[0].__name__ for f in FAULTS])
+@pytest.mark.parametrize("fault, reason, stopper", FAULTS, ids=[f[0] for f in FAULTS])
 def test_a_fault_stops_stimulation_within_one_sample_and_aborts_the_session(tmp_path, fault, reason, stopper):
     subjects = tmp_path / "subjects"
     subjects.mkdir()
@@ -109,7 +62,7 @@ def test_a_fault_stops_stimulation_within_one_sample_and_aborts_the_session(tmp_
                 time.sleep(0.005)
             time.sleep(0.5)
             injected["t"] = time.monotonic()
-            fault(lab)
+            EVENTS[fault](lab)
         threading.Thread(target=inject, daemon=True).start()
         with pytest.raises(RunAborted, match=reason) as info:
             run_trial(prepared)
@@ -129,14 +82,14 @@ def test_a_fault_stops_stimulation_within_one_sample_and_aborts_the_session(tmp_
     latency = off[0] - injected["t"]
     if stopper == "device":
         assert latency < SAMPLE_s, log
-    elif fault is stimulator_silent:
+    elif fault == "silent-stimulator":
         # the host can't know before its acknowledgements go missing (100 ms, resent once), and the
         # silent device can't confirm a stop: its watchdog is what switches it off, 1.2 s after
         assert latency < 2 * sm2.MAX_RESPONSE_s + sm2.WATCHDOG_TIMEOUT_s + 0.1, log
         assert "could NOT be confirmed off" in str(info.value)      # and the experimenter is told so
-    elif fault is corrupted_acknowledgements:
+    elif fault == "corrupted-acks":
         assert latency < 2 * sm2.MAX_RESPONSE_s + 3 * SAMPLE_s, log   # two missed acknowledgements, then the stop
-    elif fault in (frozen_sensors, sensor_stream_lost):
+    elif fault in ("frozen-sensors", "lost-sensor-stream"):
         assert latency < 0.05 + 0.01 + 5 * SAMPLE_s, log   # stale_ms (50 ms) or 5 frozen samples, then a sample
     else:
         assert latency < 2 * SAMPLE_s, log                 # the flag arrives with a sample; the stop goes out
@@ -165,3 +118,48 @@ def test_an_occasional_lost_acknowledgement_is_resent_and_the_run_completes(tmp_
         outcome = run_trial(prepared)
     assert open_session(outcome.results_path).attrs["status"] == "complete"
     assert count["n"] >= 100                            # every sample's update was answered (or resent)
+
+
+def trial_through(tmp_path, faults: LinkFaults, duration_s: float = 2.0):
+    """A short PD trial through the drivers with ``faults`` on the link all along; return (outcome or error, lab)."""
+    subjects = tmp_path / "subjects"
+    subjects.mkdir()
+    shutil.copy(find_virtual_subject("P1"), subjects / "P1.yaml")
+    (tmp_path / "short.yaml").write_text(PROTOCOL.replace("duration_s: 4", f"duration_s: {duration_s:g}")
+                                         .replace("ssrms_s: [1, 4]", f"ssrms_s: [1, {duration_s:g}]"))
+    with EmulatedLab(load_subject(find_virtual_subject("P1"))) as lab:
+        (tmp_path / "rig.yaml").write_text(lab.rig_file())
+        faults.apply(lab)
+        prepared = prepare_trial("pd", "P1", tmp_path / "short.yaml", subjects_dir=subjects,
+                                 results_dir=tmp_path / "results", rig_path=tmp_path / "rig.yaml")
+        try:
+            result = run_trial(prepared)
+        except RunAborted as exc:
+            result = exc
+        with lab.stimulator.lock:
+            still_on = lab.stimulator.device.stimulating
+    return result, still_on
+
+
+def test_duplicated_acknowledgements_and_samples_are_ignored_and_counted(tmp_path):
+    outcome, still_on = trial_through(tmp_path, LinkFaults(duplicate_acks=0.3, duplicate_samples=0.3, seed=4))
+    assert not isinstance(outcome, RunAborted), outcome
+    session = open_session(outcome.results_path)
+    assert session.attrs["status"] == "complete" and not still_on
+    counts = session.attrs["link_counts"]["sensors"]
+    assert counts["duplicate"] > 20                      # about 0.3 of 200 samples, each seen and dropped
+
+
+def test_acknowledgements_late_within_the_devices_response_time_are_accepted(tmp_path):
+    outcome, _ = trial_through(tmp_path, LinkFaults(late_acks_ms=40.0))
+    assert not isinstance(outcome, RunAborted), outcome
+    assert open_session(outcome.results_path).attrs["status"] == "complete"
+
+
+def test_acknowledgements_later_than_the_devices_response_time_stop_the_run(tmp_path):
+    """Every acknowledgement 150 ms late (the device answers within 100 ms when it works): a lost link."""
+    outcome, still_on = trial_through(tmp_path, LinkFaults(late_acks_ms=150.0))
+    assert isinstance(outcome, RunAborted) and "did not acknowledge" in str(outcome)
+    assert not still_on
+    session = open_session(outcome.results_path)
+    assert session.attrs["status"] == "aborted" and "did not acknowledge" in session.attrs["abort_reason"]

@@ -60,6 +60,11 @@ def test_a_run_on_the_serial_rig_stimulates_the_plant_behind_the_emulators(lab, 
     (lambda t: t.replace("N_per_unit: 0.01", "N_per_unit: 0"), r"N_per_unit = 0: every force would read 0"),
     (lambda t: t.replace("  encoder_counts_per_rev: 4096\n", ""), r"sensors\.encoder_counts_per_rev is missing"),
     (lambda t: t + "ceiling_mA: 200\n", r"ceiling_mA = 200 is outside"),
+    (lambda t: t + "motor: {driver: board, torque_constant_Nm_per_A: 0, max_current_A: 8}\n",
+     r"motor\.torque_constant_Nm_per_A = 0 is outside"),
+    (lambda t: t + "motor: {driver: board, torque_constant_Nm_per_A: 2, max_current_A: 40}\n",
+     r"motor\.max_current_A = 40 is outside"),
+    (lambda t: t + "motor: {driver: board, torque_constant_Nm_per_A: 2}\n", r"motor\.max_current_A is missing"),
 ])
 def test_a_bad_serial_rig_file_is_refused_at_its_line(lab, tmp_path, change, message):
     path = tmp_path / "rig.yaml"

@@ -1,0 +1,131 @@
+"""The knee motor of a hybrid serial rig: its safety layer, and the board's motor output behind the emulated lab."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from fesrun.actuators import KNEE_MOTOR
+from fesrun.errors import DeviceError, SafetyLimitError
+from fesrun.io.rigs import load_rig_description
+from fesrun.io.subjects import find_virtual_subject, load_subject
+from fesrun.rig.emulated_lab import EmulatedLab, LabSettings
+from fesrun.rig.kinds import RigInputs
+from fesrun.rig.motor import MotorLimits, SafeMotor
+from fesrun.rig.safety import StimulationLimits
+from fesrun.rig.serial import open_serial_rig
+
+KT, MAX_A = 2.0, 8.0                    # N m/A, A: the emulated motor's (16 N m at most)
+
+
+class Drive:
+    def __init__(self):
+        self.sent, self.stops = [], 0
+
+    def set_current_mA(self, current_mA):
+        self.sent.append(current_mA)
+        return current_mA
+
+    def stop(self):
+        self.stops += 1
+
+
+class Clock:
+    def __init__(self):
+        self.t = 0.0
+
+    def now(self):
+        return self.t
+
+
+def test_the_motor_layer_limits_current_both_ways_and_stops_on_a_bad_command():
+    drive, clock = Drive(), Clock()
+    motor = SafeMotor(drive, MotorLimits(KT, MAX_A, slew_A_per_s=100.0), clock)
+    assert motor.send(10.0) == 0.0 and motor.last_clamp == "slew"        # the first command rises from 0 A
+    clock.t = 0.01
+    assert motor.send(10.0) == pytest.approx(2.0) and drive.sent[-1] == 1000   # +1 A in 10 ms at 100 A/s
+    for k in range(2, 20):
+        clock.t = 0.01 * k
+        motor.send(100.0)                                # asks 50 A
+    assert drive.sent[-1] == 8000 and motor.last_clamp == "ceiling"     # held at 8 A (16 N m)
+    clock.t += 0.01
+    assert motor.send(-100.0) == pytest.approx(14.0)     # falling is slew-limited too: 8 A -> 7 A
+    assert motor.clamp_counts["ceiling"] >= 10 and motor.clamp_counts["slew"] >= 2
+    clock.t += 0.01
+    assert motor.send(-0.0012345 * KT - 7.0 * KT + 7.0 * KT) is not None and drive.sent[-1] == 6000  # slew: 7 -> 6 A
+    with pytest.raises(SafetyLimitError, match="not a finite number"):
+        motor.send(math.nan)
+    assert drive.stops == 1                              # stopped before the error left
+
+
+@pytest.fixture
+def hybrid_lab():
+    with EmulatedLab(load_subject(find_virtual_subject("P1")), LabSettings(motor_Nm_per_A=KT,
+                                                                           motor_max_current_A=MAX_A)) as lab:
+        yield lab
+
+
+def open_rig(lab, tmp_path):
+    path = tmp_path / "rig.yaml"
+    path.write_text(lab.rig_file())
+    return open_serial_rig(load_rig_description(path),
+                           RigInputs(StimulationLimits(max_mA=60.0, slew_mA_per_s=2000.0), seed=1, realtime=True))
+
+
+def test_the_knee_motor_drives_the_emulated_knee_through_the_board_within_its_limits(hybrid_lab, tmp_path):
+    rig = open_rig(hybrid_lab, tmp_path)
+    motor = rig.actuators[KNEE_MOTOR.name]
+    try:
+        rig.start(35.0, 400.0)
+        before = rig.sensors.read().encoder_counts
+        t, applied = 0.0, []
+        for _ in range(100):                             # 1 s asking 30 N m: more than the motor may give
+            applied.append(motor.send(30.0))
+            t += 0.01
+            rig.clock.wait_until(t)
+            reading = rig.sensors.read()
+        with hybrid_lab.board.lock:
+            on_board = hybrid_lab.board.device.motor_current_mA
+        assert on_board == 8000                          # the board drives 8 A, the rig file's ceiling
+        assert applied[-1] == pytest.approx(MAX_A * KT)
+        assert reading.encoder_counts < before - 50      # the motor extended the knee
+    finally:
+        rig.close()
+    with hybrid_lab.board.lock:
+        board = hybrid_lab.board.device
+        assert not board.motor_enabled and board.motor_current_mA == 0   # closing disabled the drive
+        assert any("motor off" in what for _, what in board.log), board.log
+
+
+def test_the_emergency_switch_stops_a_running_motor(hybrid_lab, tmp_path):
+    rig = open_rig(hybrid_lab, tmp_path)
+    motor = rig.actuators[KNEE_MOTOR.name]
+    try:
+        rig.start(35.0, 400.0)
+        t = 0.0
+        with pytest.raises(DeviceError, match="emergency switch"):
+            for k in range(200):
+                motor.send(5.0)
+                if k == 50:
+                    with hybrid_lab.board.lock:
+                        hybrid_lab.board.device.emergency_stop = True
+                t += 0.01
+                rig.clock.wait_until(t)
+                rig.sensors.read()
+        assert k <= 53                                   # within the next sample or two
+    finally:
+        rig.close()
+    with hybrid_lab.board.lock:
+        assert not hybrid_lab.board.device.motor_enabled
+
+
+def test_a_rig_file_with_a_motor_on_a_board_without_one_is_refused_at_opening(tmp_path):
+    with EmulatedLab(load_subject(find_virtual_subject("P1"))) as lab:     # (a board with no motor output)
+        path = tmp_path / "rig.yaml"
+        path.write_text(lab.rig_file() + f"motor: {{driver: board, torque_constant_Nm_per_A: {KT}, "
+                                          f"max_current_A: {MAX_A}}}\n")
+        with pytest.raises(DeviceError, match="drives none"):
+            open_serial_rig(load_rig_description(path), RigInputs(StimulationLimits(60.0, 2000.0), 1, True))
+        with lab.stimulator.lock:
+            assert not lab.stimulator.device.stimulating
