@@ -17,6 +17,7 @@ from . import __version__
 from .display import (comparison_table, fits_table, format_duration, protocol_progress, simulated_title,
                       summary_table)
 from .errors import FesrunError, InputError
+from .rig.lab_faults import EVENTS as EMULATED_FAULTS
 
 console = Console()
 err_console = Console(stderr=True)
@@ -458,29 +459,63 @@ def rig_check(
 @rig_app.command("emulate", help=(
     "Emulate a serial rig on pseudo-terminals: a RehaStim2 and a sensor board, a virtual participant behind them.\n\n"
     "Prints each device's pseudo-terminal and writes a rig file naming them (--rig-file), so that another "
-    "terminal can run `fesrun rig check`, `fesrun trial ... --rig FILE` through the real drivers. The plant is "
-    "the simulated rig's, in wall-clock time. Runs until Ctrl-C. SIMULATED: nothing here is a person."))
+    "terminal can run `fesrun rig check`, `fesrun identify/trial ... --rig FILE` through the real drivers. The "
+    "plant is the simulated rig's, in wall-clock time; a scripted experimenter (a third pseudo-terminal) answers "
+    "the steps that need hands (locks, weights, drops, taps) 0.25 s after each request. Runs until Ctrl-C.\n\n"
+    "Faults, to see what a run does with them: --fault NAME happens --fault-after seconds after the stimulator "
+    "first delivers current (one of: " + ", ".join(EMULATED_FAULTS) + "); the link options make it unreliable "
+    "all along (fractions of packets, seeded by --seed). SIMULATED: nothing here is a person."))
 def rig_emulate(
     plant: Annotated[Path, typer.Option(help="Plant file of the virtual participant (e.g. subjects/virtual/P1.yaml).")],
     rig_file: Annotated[Path, typer.Option("--rig-file", help="Where to write the rig file of the emulated ports.")] =
     Path("emulated-rig.yaml"),
     seconds: Annotated[Optional[float], typer.Option(help="Stop after this long, s (default: at Ctrl-C).")] = None,
+    fault: Annotated[Optional[str], typer.Option(help="A fault that happens once (see above).")] = None,
+    fault_after: Annotated[float, typer.Option(min=0.0, help="Seconds after stimulation starts.")] = 1.0,
+    drop_acks: Annotated[float, typer.Option(min=0.0, max=1.0, help="Fraction of update answers lost.")] = 0.0,
+    duplicate_acks: Annotated[float, typer.Option(min=0.0, max=1.0, help="Fraction sent twice.")] = 0.0,
+    corrupt_acks: Annotated[float, typer.Option(min=0.0, max=1.0, help="Fraction with a bad CRC.")] = 0.0,
+    late_acks_ms: Annotated[float, typer.Option(min=0.0, max=5000.0, help="Every update answer this late, ms.")] = 0.0,
+    duplicate_samples: Annotated[float, typer.Option(min=0.0, max=1.0, help="Fraction of board samples sent "
+                                                                            "twice.")] = 0.0,
+    corrupt_samples: Annotated[float, typer.Option(min=0.0, max=1.0, help="Fraction of board samples "
+                                                                          "damaged.")] = 0.0,
+    motor_Nm_per_A: Annotated[Optional[float], typer.Option("--motor-Nm-per-A", min=0.01, max=1000.0,
+                                                            help="Give the board a knee motor with this torque "
+                                                                 "constant (a hybrid rig; 8 A at most).")] = None,
+    seed: Annotated[int, typer.Option(help="Seed of the sensor noise and the link faults.")] = 0,
 ) -> None:
     """Emulate a serial rig."""
     import time
     from .io.atomic import write_atomic
     from .io.subjects import load_subject
-    from .rig.emulated_lab import EmulatedLab
+    from .rig.emulated_lab import EmulatedLab, LabSettings
+    from .rig.lab_faults import EVENTS, LinkFaults
+    if fault is not None and fault not in EVENTS:
+        raise InputError(f"--fault {fault!r} is not one of: {', '.join(EVENTS)}")
+    link = LinkFaults(drop_acks, duplicate_acks, corrupt_acks, late_acks_ms, duplicate_samples, corrupt_samples, seed)
     subject = load_subject(plant, require_model=True)
-    with EmulatedLab(subject) as lab:
+    with EmulatedLab(subject, LabSettings(motor_Nm_per_A=motor_Nm_per_A), seed=seed) as lab:
+        if link.any:
+            link.apply(lab)
         write_atomic(rig_file, lab.rig_file())
         console.print(f"stimulator (RehaStim2): [bold]{lab.stimulator.port}[/]")
-        console.print(f"sensor board: [bold]{lab.board.port}[/]")
+        console.print(f"sensor board: [bold]{lab.board.port}[/]" + (" (with a knee motor)" if motor_Nm_per_A else ""))
+        console.print(f"scripted experimenter: [bold]{lab.experimenter.port}[/]")
         console.print(f"rig file: [bold]{escape(str(rig_file))}[/] -- SIMULATED participant {escape(subject.id)}; "
                       f"Ctrl-C ends the emulation")
         end = None if seconds is None else time.monotonic() + seconds
+        fault_at = None
         while end is None or time.monotonic() < end:
-            time.sleep(0.1)
+            if fault is not None and fault_at is None:
+                with lab.stimulator.lock:
+                    if lab.stimulator.device.stimulating:
+                        fault_at = time.monotonic() + fault_after
+            if fault_at is not None and time.monotonic() >= fault_at:
+                EVENTS[fault](lab)
+                console.print(f"fault injected: [bold]{fault}[/]")
+                fault, fault_at = None, None
+            time.sleep(0.01)
 
 
 report_app = typer.Typer(help="Statistics over trials, figures of sessions, exports to CSV and MATLAB.",
