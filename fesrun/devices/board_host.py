@@ -138,7 +138,10 @@ class BoardSensors:
             elif packet.kind == Kind.ACK:
                 ack = board.Ack.parse(packet.payload)
                 if self._motor_pending.pop(ack.acked_seq, None) is not None and ack.result != 0:
-                    raise DeviceError(f"the sensor board refused a motor command (result {ack.result})")
+                    why = {-1: "it does not know the command", -2: "a bad value",
+                           -3: "not possible now: its emergency switch is pressed, or it has no motor"}
+                    raise DeviceError(f"the sensor board refused a motor command ({why.get(ack.result, 'result')} "
+                                      f"{ack.result})")
         if self._motor_pending and now - min(self._motor_pending.values()) > self.ack_s:
             raise DeviceError(f"the sensor board did not acknowledge a motor command within {1e3 * self.ack_s:.0f} ms")
         if self._last is None or now - self._last_arrival_s > self.stale_s:

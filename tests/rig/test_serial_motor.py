@@ -104,6 +104,7 @@ def test_the_emergency_switch_stops_a_running_motor(hybrid_lab, tmp_path):
     try:
         rig.start(35.0, 400.0)
         t = 0.0
+        # (the switch's flag in a sample, or the board's refusal of the next motor command: whichever comes first)
         with pytest.raises(DeviceError, match="emergency switch"):
             for k in range(200):
                 motor.send(5.0)
