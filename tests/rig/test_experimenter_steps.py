@@ -28,9 +28,9 @@ name: hands
 sample_rate_Hz: 100
 stimulation: {channel: 1, frequency_Hz: 35, pulse_width_us: 400, max_mA: 80}
 steps:
-  - threshold_ramp: {knee_deg: 60, first_mA: 20, last_mA: 80, count: 4, train_s: 1, rest_s: 1,
-                     average_last_s: 0.5, lead_s: 3}
-  - pendulum: {release_knee_deg: 5, drops: 2, hold_s: 1, record_s: 4}
+  - threshold_ramp: {knee_deg: 60, first_mA: 20, last_mA: 80, count: 3, train_s: 0.5, rest_s: 0.5,
+                     average_last_s: 0.25, lead_s: 2}
+  - pendulum: {release_knee_deg: 5, drops: 2, hold_s: 0.5, record_s: 3}
 """
 
 TAPS_AND_WEIGHT = """\
