@@ -173,6 +173,9 @@ def _identify(subject: str, protocol: Path | None, plant: Path | None, seed, rea
     "is refused, exit 2, and the fit kept in the session file); an earlier version is kept under "
     "SUBJECTS/history/. One command at a time per subject (a second is refused). Ctrl-C stops stimulation at once "
     "and keeps the data.\n\n"
+    "On a real rig (--rig FILE with kind: serial) the subject file must exist and state the person's max_mA; "
+    "steps that need hands (lock the arm at an angle, hold and drop the leg) are asked for at this terminal, and "
+    "the run waits for Enter with stimulation off (a + Enter stops it).\n\n"
     "Exit codes: 0 done, 1 the run stopped (data kept), 2 bad input (nothing stimulated) or a subject file that "
     "changed in a way that can't be merged."))
 def identify(
@@ -311,6 +314,9 @@ def _parse_sets(items: list[str] | None) -> dict:
     "controller's estimates go to RESULTS/SUBJECT/<time>_trial-CONTROLLER.h5; the metrics (RMS and steady-state "
     "RMS error, RMS current, fatigue estimate, the controller's time per sample, normalised torque-time integral, "
     "late samples) are printed and stored. Ctrl-C stops stimulation at once and keeps the data.\n\n"
+    "On a real rig (--rig FILE with kind: serial) the loop runs on the wall clock; taps of the disturbance "
+    "protocol are cued at this terminal (TAP) and weights asked for, the run waiting for Enter with stimulation "
+    "off.\n\n"
     "Exit codes: 0 done, 1 the run stopped (data kept), 2 bad input (nothing stimulated)."))
 def trial(
     controller: ControllerName,

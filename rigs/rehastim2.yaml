@@ -15,3 +15,5 @@ sensors:
 ceiling_mA: 100                 # the rig's own ceiling, whatever a participant's limit
 slew_mA_per_s: 2000
 knee_limits_deg: [-5, 120]      # outside them the run stops
+prompt_timeout_s: 300           # the experimenter's longest answer to a request (stimulation is off meanwhile)
+lock_tolerance_deg: 3           # a locked or held knee must read within this of the angle asked

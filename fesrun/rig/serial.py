@@ -130,6 +130,13 @@ def _devices(description: SerialRigConfig, clock: WallClock) -> tuple[RehaStim2,
     return stimulator, sensors
 
 
+def _check_motor(description: SerialRigConfig, sensors: BoardSensors) -> None:
+    """Refuse a rig file with a motor whose board says (HELLO) it drives none."""
+    if description.motor is not None and not sensors.has_motor:
+        raise DeviceError(f"the rig file has a motor, and the sensor board on {description.sensors_port} says it "
+                          f"drives none (its HELLO has no MOTOR feature)")
+
+
 def open_serial_rig(description: SerialRigConfig, inputs: RigInputs) -> SerialRig:
     """Open the rig's devices (stimulator first, so that a failed board leaves nothing armed) and build the rig."""
     clock = WallClock()
@@ -147,11 +154,12 @@ def open_serial_rig(description: SerialRigConfig, inputs: RigInputs) -> SerialRi
                               lever_m=description.lever_m)
     actuators = {QUADRICEPS.name: StimulationChannel(QUADRICEPS.name, stimulator, description.quadriceps_channel)}
     if description.motor is not None:
-        if not sensors.has_motor:
+        try:
+            _check_motor(description, sensors)
+        except DeviceError:
             sensors.close()
             device.close()
-            raise DeviceError(f"the rig file has a motor, and the sensor board on {description.sensors_port} says "
-                              f"it drives none (its HELLO has no MOTOR feature)")
+            raise
         actuators[KNEE_MOTOR.name] = SafeMotor(sensors, description.motor, clock)
     limited = AngleLimitedSensors(sensors, calibration, description.knee_limits_deg)
     try:
@@ -210,9 +218,11 @@ def check_serial_rig(description: SerialRigConfig, seconds: float = 1.0) -> RigC
     knee = [float(calibration.knee_rad(r.encoder_counts)) * 57.29577951308232 for r in readings]
     force = [r.force_N for r in readings]
     hello = sensors.hello
+    _check_motor(description, sensors)
     return RigCheck(stimulator_mode=mode.name.lower(),
                     board=f"protocol {hello.protocol_version}, firmware {hello.firmware_version}, "
-                          f"{hello.counts_per_rev} counts/rev",
+                          f"{hello.counts_per_rev} counts/rev" + (", a knee motor output" if sensors.has_motor else "")
+                          + (" (an EMULATOR: no person)" if sensors.emulated else ""),
                     samples=len(readings), knee_deg=(min(knee), max(knee)), force_N=(min(force), max(force)),
                     counts=dict(sensors.counts))
 

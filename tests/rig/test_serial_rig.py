@@ -123,6 +123,16 @@ def test_the_example_rig_file_is_valid():
     assert description.kind == "serial" and description.stimulator_port == "/dev/ttyUSB0"
     assert description.counts_per_rev == 4096 and description.lever_m == 0.30
     assert description.knee_limits_deg == (-5.0, 120.0) and description.current_resolution_mA == 2.0
+    assert description.experimenter_port is None and description.prompt_timeout_s == 300.0
+    assert description.motor is None and "knee_motor" not in description.actuators
+
+
+def test_the_example_hybrid_rig_file_is_valid_and_offers_the_knee_motor():
+    from pathlib import Path
+    description = load_rig_description(Path(__file__).resolve().parents[2] / "rigs" / "rehastim2-motor.yaml")
+    assert description.motor.torque_constant_Nm_per_A == 2.0 and description.motor.max_current_A == 8.0
+    assert description.motor.max_torque_Nm == 16.0
+    assert set(description.actuators) == {"quadriceps", "knee_motor"}
 
 
 def test_every_sample_records_the_loops_wall_clock_period(lab, rig_file, tmp_path):
