@@ -49,6 +49,17 @@ def periods_ms(path: Path) -> np.ndarray:
     return values[np.isfinite(values)]
 
 
+def late_samples(path: Path) -> dict:
+    """Where samples started late: ``{step: [(sample index, late ms), ...]}``."""
+    out = {}
+    for name, step in open_session(path).steps.items():
+        late = np.asarray(step.columns["late_ms"], float)
+        where = np.flatnonzero(late > 0)
+        if where.size:
+            out[name] = [(int(k), round(float(late[k]), 2)) for k in where]
+    return out
+
+
 def loop_figures(path: Path, deadlines: dict, rate_Hz: float = 100.0) -> dict:
     period = periods_ms(path)
     jitter = np.abs(period - 1e3 / rate_Hz)
@@ -128,11 +139,12 @@ def main() -> None:
     parser.add_argument("--protocol", type=Path, default=builtin_protocol("identify"))
     parser.add_argument("--trial", type=Path, default=Path("protocols/tracking-30s.yaml"))
     parser.add_argument("--figure", type=Path, default=None)
+    parser.add_argument("--keep", type=Path, default=None, help="keep the session files in this folder")
     args = parser.parse_args()
     plant_path = find_virtual_subject("P1")
     report = {}
     with tempfile.TemporaryDirectory() as tmp_name:
-        tmp = Path(tmp_name)
+        tmp = Path(tmp_name) if args.keep is None else args.keep
         for emulated in (False, True):
             rig = "emulated" if emulated else "simulated"
             print(f"identifying P1 on the {rig} rig ({args.protocol})...", file=sys.stderr, flush=True)
@@ -152,6 +164,7 @@ def main() -> None:
               + (f", {i['requests']} experimenter requests/cues" if "requests" in i else ""))
         if paced:
             print(f"    loop: {json.dumps(i['loop'])}")
+            print(f"    late samples (step: [(sample, ms)]): {late_samples(i['results_path'])}")
         print(f"    recovery (tests' tolerances): {'all within' if not i['failures'] else '; '.join(i['failures'])}")
         print(f"  NMPC trial: RMS {t['rms_deg']:.2f} deg, SSRMS {t['ssrms_deg']:.2f} deg, control_ms p99 "
               f"{t['control_ms_p99']:.3f}")

@@ -17,7 +17,9 @@ StimulationError (electrode, emergency switch, module) or a new Init (the device
 raises :class:`fesrun.errors.DeviceError`, which stops the run -- stimulation first. An answer that
 comes after its command was given up on is *late*; :data:`MAX_LATE_IN_A_ROW` of them in a row (a
 device answering every update later than its 100 ms: the host no longer knows what it applies
-now) raise too. Resent, superseded, late answers and damaged frames are counted (:attr:`counts`).
+now) raise too, as do as many updates in a row answered BUSY or TRANSFER_ERROR (one of them is
+only an update the next sample's replaces; a blocking command is sent again after 10 ms). Resent,
+superseded, late, busy and damaged answers are counted (:attr:`counts`).
 
 A keep-alive thread sends Watchdog whenever nothing was sent for :data:`KEEPALIVE_s` (well inside
 the device's 1.2 s), whatever the protocol does: a rest, a prompt to the experimenter, a slow fit.
@@ -39,6 +41,7 @@ BAUD = 460800
 KEEPALIVE_s = 0.3               # the longest silence on the link (the device's watchdog: 1.2 s)
 HANDSHAKE_s = 2.0               # waiting for the device's Init (it repeats it every 0.5 s)
 MAX_LATE_IN_A_ROW = 10          # update answers later than the response time, in a row, that stop the run
+RETRYABLE = (Result.BUSY, Result.TRANSFER_ERROR)   # the command wasn't taken; sending it again may work
 FORGET_s = 1.0                  # a command given up on this long ago is forgotten (packet numbers wrap at 256)
 
 
@@ -78,7 +81,8 @@ class RehaStim2:
     mode: Mode | None = None                    # None: closed
     frequency_Hz: float = float("nan")          # the pulse frequency the device runs
     log: list = field(default_factory=list)     # (time, what), for the session file and faults
-    counts: dict = field(default_factory=lambda: {"superseded": 0, "resent": 0, "late": 0, "bad_frames": 0})
+    counts: dict = field(default_factory=lambda: {"superseded": 0, "resent": 0, "late": 0, "busy": 0,
+                                                  "transfer_errors": 0, "bad_frames": 0})
     _port: object = None
     _parser: sm2.FrameParser = field(default_factory=sm2.FrameParser)
     _number: int = 0
@@ -92,7 +96,7 @@ class RehaStim2:
     _last_update_ack_s: float = float("-inf")   # when the device last acknowledged an update
     _suspect_s: float | None = None             # when a silence about updates was first noticed
     _given_up: dict = field(default_factory=dict)        # packet number -> sent time, of commands given up on
-    _late_in_a_row: int = 0
+    _unconfirmed_in_a_row: int = 0
 
     # -- the link -------------------------------------------------------------------------------
 
@@ -246,20 +250,29 @@ class RehaStim2:
         if pending is None:
             if self._given_up.pop(packet.number, None) is not None:
                 self.counts["late"] += 1        # an answer to a command already given up on
-                self._late_in_a_row += 1
-                if self._late_in_a_row >= MAX_LATE_IN_A_ROW:
-                    raise DeviceError(f"the stimulator answered {self._late_in_a_row} updates in a row later than "
+                self._unconfirmed_in_a_row += 1
+                if self._unconfirmed_in_a_row >= MAX_LATE_IN_A_ROW:
+                    raise DeviceError(f"the stimulator answered {self._unconfirmed_in_a_row} updates in a row later than "
                                       f"{self.response_timeout_s * 1e3:.0f} ms: it did not acknowledge them in time, "
                                       f"and what it applies now is unknown")
             return                              # (or a probe's answer: GetStimulationMode's)
         result = sm2.ack_result(packet.data)
+        if result in RETRYABLE and pending.packet.command == Command.START_CHANNEL_LIST_MODE:
+            # Busy, or the frame arrived damaged: this update wasn't applied, the next sample's (sent
+            # anyway) carries the newest values. Only a device that never takes one stops the run.
+            self.counts["busy" if result == Result.BUSY else "transfer_errors"] += 1
+            self._unconfirmed_in_a_row += 1
+            if self._unconfirmed_in_a_row >= MAX_LATE_IN_A_ROW:
+                raise DeviceError(f"the stimulator took none of {self._unconfirmed_in_a_row} updates in a row "
+                                  f"({Result(result).name}): what it applies now is unknown")
+            return
         if result != Result.OK:
             name = Result(result).name if result in Result._value2member_map_ else str(result)
             raise DeviceError(f"the stimulator refused command {pending.packet.command}: {name} ({result})")
         if pending.packet.command == Command.START_CHANNEL_LIST_MODE:
             # The device holds this update's values: the older updates' answers no longer matter, and
             # the link is known to carry updates both ways.
-            self._last_update_ack_s, self._suspect_s, self._late_in_a_row = self.clock(), None, 0
+            self._last_update_ack_s, self._suspect_s, self._unconfirmed_in_a_row = self.clock(), None, 0
             for number, older in list(self._outstanding.items()):
                 if older.packet.command == Command.START_CHANNEL_LIST_MODE and older.sent_s <= pending.sent_s:
                     del self._outstanding[number]
@@ -308,16 +321,23 @@ class RehaStim2:
         raise DeviceError(f"the stimulator on {self.url} did not send {what} in time")
 
     def _command(self, command: Command, data: bytes, ack: Command, tries: int = 2) -> Packet:
-        """Send a command and wait for its acknowledgement (resent on a timeout); raise on a negative result."""
-        for _ in range(tries):
+        """Send a command and wait for its acknowledgement (resent on a timeout, or after 10 ms when the device
+        is busy or got it damaged, up to ``tries`` times each); raise on a negative result."""
+        timeouts = retries = 0
+        while timeouts < tries:
             number = self._next_number()
             self._send(Packet(number, command, data), expect_ack=False)
             try:
                 answer = self._wait(lambda p: p.number == number and p.command == ack,
                                     self.clock() + self.response_timeout_s, f"the acknowledgement of {command.name}")
             except DeviceError:
+                timeouts += 1
                 continue
             result = sm2.ack_result(answer.data)
+            if result in RETRYABLE and retries < tries:
+                retries += 1
+                time.sleep(0.01)
+                continue
             if result != Result.OK:
                 name = Result(result).name if result in Result._value2member_map_ else str(result)
                 raise DeviceError(f"the stimulator refused {command.name}: {name} ({result})")

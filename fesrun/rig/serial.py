@@ -24,8 +24,7 @@ import numpy as np
 from ..actuators import KNEE_MOTOR, QUADRICEPS
 from ..devices.board_host import BoardSensors
 from ..devices.rehastim2 import RehaStim2
-from ..errors import DeviceError
-from ..errors import InputError
+from ..errors import DeviceError, InputError
 from ..protocol.plans import PlanContext, compile_step
 from .experimenter import make_experimenter
 from .interfaces import Calibration, Rig, StimulationChannel

@@ -123,3 +123,59 @@ def test_the_main_interval_is_the_devices_nearest(frequency, interval):
 def test_a_frequency_above_the_devices_is_refused():
     with pytest.raises(DeviceError, match="above what the device runs"):
         main_interval_ms(200.0)
+
+
+def busy_for(emulator, command, every: int):
+    """Answer every ``every``-th acknowledgement of ``command`` with BUSY (-8) instead (the device's value kept)."""
+    count = {"n": 0}
+
+    def busy(packet):
+        if packet.command == command:
+            count["n"] += 1
+            if count["n"] % every == 0:
+                return [sm2.Packet(packet.number, packet.command, sm2.ack_data(sm2.Result.BUSY))]
+        return [packet]
+    emulator.outgoing = busy
+    return count
+
+
+def test_an_update_answered_busy_now_and_then_is_replaced_by_the_next_and_counted(emulator, stimulator):
+    stimulator.start(35.0, 400.0)
+    busy_for(emulator, sm2.Command.START_CHANNEL_LIST_MODE_ACK, every=3)
+    for k in range(60):                                  # 0.6 s of 100 Hz updates
+        stimulator.set_pulses(1, 20.0, 400.0)
+        settle(0.01)
+    stimulator.poll()
+    assert stimulator.counts["busy"] >= 15
+    stimulator.stop()
+
+
+def test_a_device_that_takes_no_update_stops_the_run(emulator, stimulator):
+    stimulator.start(35.0, 400.0)
+    busy_for(emulator, sm2.Command.START_CHANNEL_LIST_MODE_ACK, every=1)
+    with pytest.raises(DeviceError, match="took none of 10 updates in a row"):
+        for _ in range(100):
+            stimulator.set_pulses(1, 20.0, 400.0)
+            settle(0.01)
+    emulator.outgoing = lambda packet: [packet]
+    stimulator.stop()
+    with emulator.lock:
+        assert not emulator.device.stimulating
+
+
+def test_a_stop_answered_busy_is_sent_again_and_confirmed(emulator, stimulator):
+    stimulator.start(35.0, 400.0)
+    stimulator.set_pulses(1, 20.0, 400.0)
+    settle()
+    answered_busy = []
+
+    def busy_once(packet):
+        if packet.command == sm2.Command.STOP_CHANNEL_LIST_MODE_ACK and not answered_busy:
+            answered_busy.append(packet.number)
+            return [sm2.Packet(packet.number, packet.command, sm2.ack_data(sm2.Result.BUSY))]
+        return [packet]
+    emulator.outgoing = busy_once
+    stimulator.stop()                                   # (StopChannelListMode is taken in any mode: resending is safe)
+    assert len(answered_busy) == 1
+    with emulator.lock:
+        assert not emulator.device.stimulating and emulator.device.mode == sm2.Mode.START

@@ -9,7 +9,6 @@ from the session file's raw columns and the lab's own logs, not from what the ho
 from __future__ import annotations
 
 import math
-import shutil
 
 import numpy as np
 import pytest
@@ -52,7 +51,7 @@ def person_file(subjects, plant):
                                       f"{s.frequency_Hz:g}, pulse_width_us: {s.pulse_width_us:g}}}\n")
 
 
-def test_locks_holds_and_drops_are_asked_for_and_the_fit_starts_at_the_real_release(tmp_path):
+def test_locks_holds_and_drops_are_asked_for_and_the_fit_starts_at_the_real_release(tmp_path, p1_subjects):
     """The ramp's lock and the pendulum's holds; the leg leaves the lab's hand 0.25 s after the cue.
 
     The subject file is the plant's (an earlier session's passive fit): the pendulum's inertia and
@@ -60,9 +59,7 @@ def test_locks_holds_and_drops_are_asked_for_and_the_fit_starts_at_the_real_rele
     each swing starts.
     """
     plant = load_subject(find_virtual_subject("P1"))
-    subjects = tmp_path / "subjects"
-    subjects.mkdir()
-    shutil.copy(find_virtual_subject("P1"), subjects / "P1.yaml")
+    subjects = p1_subjects
     (tmp_path / "hands.yaml").write_text(HOLDS_AND_DROPS)
     with EmulatedLab(plant) as lab:
         (tmp_path / "rig.yaml").write_text(lab.rig_file())
@@ -94,10 +91,8 @@ def test_locks_holds_and_drops_are_asked_for_and_the_fit_starts_at_the_real_rele
     assert abs(untrimmed.params["alpha"] - true.alpha) > 2 * abs(fitted["alpha"] - true.alpha)
 
 
-def test_taps_and_a_weight_are_asked_for_and_a_tap_by_hand_is_recorded_as_unmeasured(tmp_path):
-    subjects = tmp_path / "subjects"
-    subjects.mkdir()
-    shutil.copy(find_virtual_subject("P1"), subjects / "P1.yaml")
+def test_taps_and_a_weight_are_asked_for_and_a_tap_by_hand_is_recorded_as_unmeasured(tmp_path, p1_subjects):
+    subjects = p1_subjects
     (tmp_path / "hands.yaml").write_text(TAPS_AND_WEIGHT)
     with EmulatedLab(load_subject(find_virtual_subject("P1"))) as lab:
         (tmp_path / "rig.yaml").write_text(lab.rig_file())

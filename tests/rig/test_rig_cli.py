@@ -3,13 +3,11 @@
 from __future__ import annotations
 
 import os
-import shutil
 import subprocess
 import sys
 import time
 from pathlib import Path
 
-import pytest
 from typer.testing import CliRunner
 
 from fesrun.cli import app
@@ -40,11 +38,9 @@ def test_rig_check_on_the_command_line_handshakes_reads_and_sends_no_stimulation
     assert not any(what.startswith(("InitChannelListMode", "stimulating", "single pulse")) for _, what in log), log
 
 
-def test_rig_emulate_injects_its_fault_into_a_trial_run_from_another_process(tmp_path):
+def test_rig_emulate_injects_its_fault_into_a_trial_run_from_another_process(tmp_path, p1_subjects):
     """`rig emulate --fault emergency-switch` in one process, `fesrun trial` in another: the trial stops."""
-    subjects = tmp_path / "subjects"
-    subjects.mkdir()
-    shutil.copy(find_virtual_subject("P1"), subjects / "P1.yaml")
+    subjects = p1_subjects
     (tmp_path / "fault.yaml").write_text(PROTOCOL)
     rig_file = tmp_path / "rig.yaml"
     emulator = fesrun("rig", "emulate", "--plant", str(find_virtual_subject("P1")), "--rig-file", str(rig_file),
@@ -73,3 +69,33 @@ def test_rig_emulate_refuses_an_unknown_fault():
     result = CliRunner().invoke(app, ["rig", "emulate", "--plant", str(find_virtual_subject("P1")),
                                       "--fault", "gremlins", "--seconds", "0.1"])
     assert result.exit_code == 2 and "gremlins" in result.output and "electrode-error" in result.output
+
+
+def test_sigterm_or_ctrl_c_to_a_trial_on_a_serial_rig_stops_stimulation_and_the_device_confirms_it(tmp_path,
+                                                                                                 p1_subjects):
+    """A `fesrun trial` process on the emulated rig is sent SIGTERM, then another SIGINT, while it stimulates:
+    the device receives StopChannelListMode and stops before the process ends; the session says why."""
+    import signal
+    (tmp_path / "fault.yaml").write_text(PROTOCOL)
+    for sig, words in ((signal.SIGTERM, "SIGTERM"), (signal.SIGINT, "Ctrl-C")):
+        results = tmp_path / f"results-{sig.name}"
+        with EmulatedLab(load_subject(find_virtual_subject("P1"))) as lab:
+            (tmp_path / "rig.yaml").write_text(lab.rig_file())
+            trial = fesrun("trial", "pd", "P1", "--rig", str(tmp_path / "rig.yaml"), "--protocol",
+                           str(tmp_path / "fault.yaml"), "--subjects", str(p1_subjects), "--results", str(results))
+            deadline = time.monotonic() + 30
+            while time.monotonic() < deadline:
+                with lab.stimulator.lock:
+                    if lab.stimulator.device.stimulating:
+                        break
+                time.sleep(0.01)
+            time.sleep(0.3)
+            trial.send_signal(sig)
+            out, err = trial.communicate(timeout=30)
+            with lab.stimulator.lock:
+                log, still_on = list(lab.stimulator.device.log), lab.stimulator.device.stimulating
+        assert trial.returncode == 1, out + err
+        assert not still_on
+        assert any(what == "StopChannelListMode received" for _, what in log), log       # the host's own stop
+        session = open_session(next((results / "P1").glob("*.h5")))
+        assert session.attrs["status"] == "aborted" and words in session.attrs["abort_reason"]

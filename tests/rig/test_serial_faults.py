@@ -8,13 +8,12 @@ RunAborted with the reason, and the session file, readable, is marked aborted.
 
 from __future__ import annotations
 
-import shutil
 import threading
 import time
 
 import pytest
 
-from fesrun.devices import board, sciencemode2 as sm2
+from fesrun.devices import sciencemode2 as sm2
 from fesrun.errors import RunAborted
 from fesrun.experiments.trial import prepare_trial, run_trial
 from fesrun.io.store import open_session
@@ -43,10 +42,9 @@ FAULTS = [
 
 
 @pytest.mark.parametrize("fault, reason, stopper", FAULTS, ids=[f[0] for f in FAULTS])
-def test_a_fault_stops_stimulation_within_one_sample_and_aborts_the_session(tmp_path, fault, reason, stopper):
-    subjects = tmp_path / "subjects"
-    subjects.mkdir()
-    shutil.copy(find_virtual_subject("P1"), subjects / "P1.yaml")
+def test_a_fault_stops_stimulation_within_one_sample_and_aborts_the_session(tmp_path, p1_subjects, fault, reason,
+                                                                          stopper):
+    subjects = p1_subjects
     (tmp_path / "fault.yaml").write_text(PROTOCOL)
     with EmulatedLab(load_subject(find_virtual_subject("P1"))) as lab:
         (tmp_path / "rig.yaml").write_text(lab.rig_file())
@@ -95,11 +93,9 @@ def test_a_fault_stops_stimulation_within_one_sample_and_aborts_the_session(tmp_
         assert latency < 2 * SAMPLE_s, log                 # the flag arrives with a sample; the stop goes out
 
 
-def test_an_occasional_lost_acknowledgement_is_resent_and_the_run_completes(tmp_path):
+def test_an_occasional_lost_acknowledgement_is_resent_and_the_run_completes(tmp_path, p1_subjects):
     """One acknowledgement in ten lost: the driver asks the device's mode, resends, and the trial goes on."""
-    subjects = tmp_path / "subjects"
-    subjects.mkdir()
-    shutil.copy(find_virtual_subject("P1"), subjects / "P1.yaml")
+    subjects = p1_subjects
     (tmp_path / "short.yaml").write_text(PROTOCOL.replace("duration_s: 4", "duration_s: 2")
                                          .replace("ssrms_s: [1, 4]", "ssrms_s: [1, 2]"))
     with EmulatedLab(load_subject(find_virtual_subject("P1"))) as lab:
@@ -120,11 +116,8 @@ def test_an_occasional_lost_acknowledgement_is_resent_and_the_run_completes(tmp_
     assert count["n"] >= 100                            # every sample's update was answered (or resent)
 
 
-def trial_through(tmp_path, faults: LinkFaults, duration_s: float = 2.0):
+def trial_through(tmp_path, subjects, faults: LinkFaults, duration_s: float = 2.0):
     """A short PD trial through the drivers with ``faults`` on the link all along; return (outcome or error, lab)."""
-    subjects = tmp_path / "subjects"
-    subjects.mkdir()
-    shutil.copy(find_virtual_subject("P1"), subjects / "P1.yaml")
     (tmp_path / "short.yaml").write_text(PROTOCOL.replace("duration_s: 4", f"duration_s: {duration_s:g}")
                                          .replace("ssrms_s: [1, 4]", f"ssrms_s: [1, {duration_s:g}]"))
     with EmulatedLab(load_subject(find_virtual_subject("P1"))) as lab:
@@ -141,8 +134,9 @@ def trial_through(tmp_path, faults: LinkFaults, duration_s: float = 2.0):
     return result, still_on
 
 
-def test_duplicated_acknowledgements_and_samples_are_ignored_and_counted(tmp_path):
-    outcome, still_on = trial_through(tmp_path, LinkFaults(duplicate_acks=0.3, duplicate_samples=0.3, seed=4))
+def test_duplicated_acknowledgements_and_samples_are_ignored_and_counted(tmp_path, p1_subjects):
+    faults = LinkFaults(duplicate_acks=0.3, duplicate_samples=0.3, seed=4)
+    outcome, still_on = trial_through(tmp_path, p1_subjects, faults)
     assert not isinstance(outcome, RunAborted), outcome
     session = open_session(outcome.results_path)
     assert session.attrs["status"] == "complete" and not still_on
@@ -150,15 +144,15 @@ def test_duplicated_acknowledgements_and_samples_are_ignored_and_counted(tmp_pat
     assert counts["duplicate"] > 20                      # about 0.3 of 200 samples, each seen and dropped
 
 
-def test_acknowledgements_late_within_the_devices_response_time_are_accepted(tmp_path):
-    outcome, _ = trial_through(tmp_path, LinkFaults(late_acks_ms=40.0))
+def test_acknowledgements_late_within_the_devices_response_time_are_accepted(tmp_path, p1_subjects):
+    outcome, _ = trial_through(tmp_path, p1_subjects, LinkFaults(late_acks_ms=40.0))
     assert not isinstance(outcome, RunAborted), outcome
     assert open_session(outcome.results_path).attrs["status"] == "complete"
 
 
-def test_acknowledgements_later_than_the_devices_response_time_stop_the_run(tmp_path):
+def test_acknowledgements_later_than_the_devices_response_time_stop_the_run(tmp_path, p1_subjects):
     """Every acknowledgement 150 ms late (the device answers within 100 ms when it works): a lost link."""
-    outcome, still_on = trial_through(tmp_path, LinkFaults(late_acks_ms=150.0))
+    outcome, still_on = trial_through(tmp_path, p1_subjects, LinkFaults(late_acks_ms=150.0))
     assert isinstance(outcome, RunAborted) and "did not acknowledge" in str(outcome)
     assert not still_on
     session = open_session(outcome.results_path)

@@ -73,15 +73,12 @@ def test_a_bad_serial_rig_file_is_refused_at_its_line(lab, tmp_path, change, mes
         load_rig_description(path)
 
 
-def test_a_trial_on_the_emulated_lab_reads_as_simulated(lab, rig_file, tmp_path):
+def test_a_trial_on_the_emulated_lab_reads_as_simulated(lab, rig_file, tmp_path, p1_subjects):
     """Real drivers, but the board says it is an emulator: the session and the table say SIMULATED."""
-    import shutil
     from typer.testing import CliRunner
     from fesrun.cli import app
     from fesrun.io.store import list_sessions, open_session
-    subjects = tmp_path / "subjects"
-    subjects.mkdir()
-    shutil.copy(find_virtual_subject("P1"), subjects / "P1.yaml")
+    subjects = p1_subjects
     protocol = tmp_path / "trial.yaml"
     protocol.write_text("name: short\nsample_rate_Hz: 100\nstimulation: {channel: 1, frequency_Hz: 35, "
                         "pulse_width_us: 400, max_mA: 80}\nsteps:\n  - closed_loop: {name: regulation, duration_s: 1.5, "
@@ -135,16 +132,13 @@ def test_the_example_hybrid_rig_file_is_valid_and_offers_the_knee_motor():
     assert set(description.actuators) == {"quadriceps", "knee_motor"}
 
 
-def test_every_sample_records_the_loops_wall_clock_period(lab, rig_file, tmp_path):
+def test_every_sample_records_the_loops_wall_clock_period(lab, rig_file, tmp_path, p1_subjects):
     """period_ms: NaN for a step's first sample, then the wall-clock time between sample starts (sums to the step)."""
     import math
-    import shutil
     import numpy as np
     from fesrun.experiments.trial import prepare_trial, run_trial
     from fesrun.io.store import open_session
-    subjects = tmp_path / "subjects"
-    subjects.mkdir()
-    shutil.copy(find_virtual_subject("P1"), subjects / "P1.yaml")
+    subjects = p1_subjects
     protocol = tmp_path / "trial.yaml"
     protocol.write_text("name: short\nsample_rate_Hz: 100\nstimulation: {channel: 1, frequency_Hz: 35, "
                         "pulse_width_us: 400, max_mA: 80}\nsteps:\n  - closed_loop: {name: regulation, duration_s: 1, "
