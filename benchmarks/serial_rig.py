@@ -1,7 +1,8 @@
 """The serial rig against its emulators, in real time: the built-in identification, then a 30 s NMPC trial.
 
 What the hardware issue asks to show: the real drivers (RehaStim2 over ScienceMode2, fesrun's
-sensor board) on pseudo-terminals, a virtual participant behind the emulators in wall-clock time,
+sensor board) on pseudo-terminals, a virtual participant behind the emulators in wall-clock time
+(``fesrun rig emulate`` in a process of its own, as a rig's devices are outside fesrun's process),
 and the emulated lab's scripted experimenter answering the steps that need hands (locks, holds
 and drops, weights). Printed, for the emulated rig and, in the same run, for the simulated rig on
 the same virtual participant and seed:
@@ -23,10 +24,15 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import signal
+import subprocess
 import sys
 import tempfile
 import time
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 
@@ -36,7 +42,6 @@ from fesrun.experiments.trial import prepare_trial, run_trial
 from fesrun.io.store import open_session
 from fesrun.io.subjects import find_virtual_subject, load_subject
 from fesrun.protocol.schema import builtin_protocol
-from fesrun.rig.emulated_lab import EmulatedLab
 
 SEED = 11
 
@@ -69,6 +74,27 @@ def loop_figures(path: Path, deadlines: dict, rate_Hz: float = 100.0) -> dict:
             "jitter_max_ms": round(float(jitter.max()), 3) if period.size else None}
 
 
+@contextmanager
+def emulated_rig(plant_path: Path, rig_file: Path, seed: int) -> Iterator[dict]:
+    """``fesrun rig emulate`` in a process of its own (as a rig's devices are): yields ``{"output": ...}``, filled
+    with what it printed once it has stopped."""
+    emulator = subprocess.Popen([sys.executable, "-m", "fesrun", "rig", "emulate", "--plant", str(plant_path),
+                                 "--rig-file", str(rig_file), "--seed", str(seed)],
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                env={**os.environ, "COLUMNS": "200"})
+    result = {"output": ""}
+    try:
+        deadline = time.monotonic() + 60
+        while not rig_file.exists():
+            if emulator.poll() is not None or time.monotonic() > deadline:
+                raise RuntimeError(f"fesrun rig emulate did not start: {emulator.stdout.read()}")
+            time.sleep(0.05)
+        yield result
+    finally:
+        emulator.send_signal(signal.SIGINT)
+        result["output"] = emulator.communicate(timeout=30)[0]
+
+
 def identification(plant_path: Path, protocol: Path, tmp: Path, emulated: bool) -> dict:
     """Identify the plant on the emulated rig (through the drivers) or on the simulated rig."""
     plant = load_subject(plant_path)
@@ -81,11 +107,10 @@ def identification(plant_path: Path, protocol: Path, tmp: Path, emulated: bool) 
         s = plant.stimulation
         (subjects / "P1.yaml").write_text(f"id: P1\nstimulation: {{max_mA: {s.max_mA:g}, frequency_Hz: "
                                           f"{s.frequency_Hz:g}, pulse_width_us: {s.pulse_width_us:g}}}\n")
-        with EmulatedLab(plant, seed=SEED) as lab:
-            (tmp / "rig.yaml").write_text(lab.rig_file())
+        with emulated_rig(plant_path, tmp / "rig.yaml", SEED) as emulator:
             outcome = run_identify(prepare_identify("P1", protocol, subjects_dir=subjects, results_dir=results,
                                                     rig_path=tmp / "rig.yaml", seed=SEED))
-            out["requests"] = len(lab.experimenter.device.log)
+        out["requests"] = emulator["output"].count("experimenter: ")
     else:
         outcome = run_identify(prepare_identify("P1", protocol, plant_path=plant_path, subjects_dir=subjects,
                                                 results_dir=results, seed=SEED))
@@ -100,10 +125,8 @@ def identification(plant_path: Path, protocol: Path, tmp: Path, emulated: bool) 
 
 
 def trial(plant_path: Path, subject_dir: Path, tmp: Path, emulated: bool, protocol: Path) -> dict:
-    plant = load_subject(plant_path)
     if emulated:
-        with EmulatedLab(plant, seed=SEED + 1) as lab:
-            (tmp / "trial-rig.yaml").write_text(lab.rig_file())
+        with emulated_rig(plant_path, tmp / "trial-rig.yaml", SEED + 1):
             outcome = run_trial(prepare_trial("nmpc", "P1", protocol, subjects_dir=subject_dir,
                                               results_dir=tmp / "results", rig_path=tmp / "trial-rig.yaml",
                                               seed=SEED + 1))

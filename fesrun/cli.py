@@ -502,6 +502,9 @@ def rig_emulate(
     link = LinkFaults(drop_acks, duplicate_acks, corrupt_acks, late_acks_ms, duplicate_samples, corrupt_samples, seed)
     subject = load_subject(plant, require_model=True)
     with EmulatedLab(subject, LabSettings(motor_Nm_per_A=motor_Nm_per_A), seed=seed) as lab:
+        import gc
+        gc.collect()
+        gc.freeze()     # (a full collection walks every object, ~30 ms: a stall no board has; later ones skip these)
         if link.any:
             link.apply(lab)
         write_atomic(rig_file, lab.rig_file())
@@ -511,8 +514,11 @@ def rig_emulate(
         console.print(f"rig file: [bold]{escape(str(rig_file))}[/] -- SIMULATED participant {escape(subject.id)}; "
                       f"Ctrl-C ends the emulation")
         end = None if seconds is None else time.monotonic() + seconds
-        fault_at = None
+        fault_at, answered = None, 0
         while end is None or time.monotonic() < end:
+            for _, what in lab.hand.log[answered:]:            # what the scripted experimenter did
+                console.print(f"experimenter: {what}")
+                answered += 1
             if fault is not None and fault_at is None:
                 with lab.stimulator.lock:
                     if lab.stimulator.device.stimulating:

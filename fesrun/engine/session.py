@@ -12,6 +12,7 @@ An experiment (identify, trial, and the kinds to come) is two halves:
 
 from __future__ import annotations
 
+import gc
 import sys
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
@@ -161,6 +162,28 @@ def deadline_summary(late_ms: list[np.ndarray], period_ms: list[np.ndarray] | No
     return out
 
 
+@contextmanager
+def _no_collector_pauses() -> Iterator[None]:
+    """Keep Python's full garbage collections out of the sampled loop.
+
+    A full collection walks every object the process holds (about 35 ms with fesrun's imports and
+    an identification's fits, measured): more than three samples at 100 Hz, and the cause of the
+    rare stalls a wall-clock run showed. :func:`settle_collector` runs a collection and freezes
+    what survives (``gc.freeze``: later collections skip it) before each step, where time doesn't
+    count; within a step only what the step itself allocates is ever walked. Unfrozen at the end.
+    """
+    try:
+        yield
+    finally:
+        gc.unfreeze()
+
+
+def settle_collector() -> None:
+    """Collect, then freeze the survivors (see :func:`_no_collector_pauses`); called between steps."""
+    gc.collect()
+    gc.freeze()
+
+
 def run_session(setup: SessionSetup, experiment: Experiment, progress: ProgressFn | None = None) -> SessionResult:
     """Run a prepared session: open the rig, stream every step to a new session file, stop first on any error.
 
@@ -185,11 +208,13 @@ def run_session(setup: SessionSetup, experiment: Experiment, progress: ProgressF
     runner = Runner(rig, store, protocol.sample_rate_Hz, progress=progress)
     late: list[np.ndarray] = []
     periods: list[np.ndarray] = []
-    with guarded_run(rig, store), _short_switch_interval():
+    with guarded_run(rig, store), _short_switch_interval(), _no_collector_pauses():
         rig.start(stim["frequency_Hz"], stim["pulse_width_us"])
         for step in protocol.steps:
             plan = experiment.plan(step)
-            record = runner.run_step(step, plan, experiment.link(step, plan, rig))
+            link = experiment.link(step, plan, rig)
+            settle_collector()
+            record = runner.run_step(step, plan, link)
             late.append(np.array(record.view()["late_ms"], dtype=float))
             periods.append(np.array(record.view()["period_ms"], dtype=float))
             experiment.after_step(step, plan, record, rig, store)
