@@ -42,18 +42,21 @@ class RehaStim2Device:
         """Apply the watchdog (§2.3) and repeat Init every 0.5 s until acknowledged; return what it sends."""
         out = []
         if self.acknowledged and self._last_valid_s is not None and now_s - self._last_valid_s > sm2.WATCHDOG_TIMEOUT_s:
-            self._stop(now_s, "watchdog: no valid packet for 1.2 s")
-            self.mode, self.settings, self.acknowledged = Mode.START, None, False
-            self._next_init_s = now_s
+            self._watchdog_fired(now_s)
         if not self.acknowledged and now_s >= self._next_init_s:
             out.append(self._own(Command.INIT, bytes((self.version,))))
             self._next_init_s = now_s + sm2.INIT_REPEAT_s
         return out
 
-    def expire_watchdog(self) -> None:
-        """A fault to inject: the next :meth:`tick` finds no valid packet for 1.2 s (stops, resets, sends Init)."""
-        if self._last_valid_s is not None:
-            self._last_valid_s -= 2 * sm2.WATCHDOG_TIMEOUT_s
+    def expire_watchdog(self, now_s: float) -> list[Packet]:
+        """A fault to inject: the watchdog runs out now, as after 1.2 s without a valid packet (§2.3)."""
+        self._watchdog_fired(now_s)
+        return self.tick(now_s)                 # (its first Init)
+
+    def _watchdog_fired(self, now_s: float) -> None:
+        self._stop(now_s, "watchdog: no valid packet for 1.2 s")
+        self.mode, self.settings, self.acknowledged = Mode.START, None, False
+        self._next_init_s = now_s
 
     def fail(self, error: sm2.StimulationError, now_s: float) -> list[Packet]:
         """An electrode or module error, or the emergency switch: stimulation stops, back to start mode (§4)."""

@@ -55,8 +55,7 @@ def silent_stimulator(lab) -> None:
 
 def watchdog_expiry(lab) -> None:
     """The stimulator's watchdog runs out (as if nothing valid had come for 1.2 s): it stops and resets."""
-    with lab.stimulator.lock:
-        lab.stimulator.device.expire_watchdog()
+    lab.stimulator.inject(lambda device, now: device.expire_watchdog(now))
 
 
 def negative_acknowledgements(lab) -> None:
