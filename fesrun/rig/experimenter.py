@@ -16,12 +16,12 @@ emergency switch, a lost link, the knee's limits -- while it waits.
 
 from __future__ import annotations
 
-import json
 import select
 import sys
 from dataclasses import asdict, dataclass
 from typing import Protocol, TextIO
 
+from ..devices.emulators import JSON_LINES, JsonLines
 from ..errors import DeviceError
 
 DONE, ABORT = "done", "abort"
@@ -119,7 +119,7 @@ class PortExperimenter:
         self.url = url
         self._id = 0
         self._waiting: int | None = None
-        self._buffer = b""
+        self._lines = JsonLines()
 
     available = True
 
@@ -127,7 +127,7 @@ class PortExperimenter:
         message = {k: v for k, v in asdict(request).items() if v is not None and k != "text"}
         message["id"] = ident
         try:
-            self._port.write((json.dumps(message) + "\n").encode())
+            self._port.write(JSON_LINES.encode(message))
         except Exception as exc:                # (pyserial's SerialException, SerialTimeoutException, OSError)
             raise DeviceError(f"writing to the emulated experimenter failed: {exc}") from None
 
@@ -141,19 +141,14 @@ class PortExperimenter:
 
     def poll(self) -> str | None:
         try:
-            self._buffer += self._port.read(self._port.in_waiting or 1)
+            chunk = self._port.read(self._port.in_waiting or 1)
         except Exception as exc:
             raise DeviceError(f"reading from the emulated experimenter failed: {exc}") from None
-        while b"\n" in self._buffer:
-            line, self._buffer = self._buffer.split(b"\n", 1)
-            try:
-                answer = json.loads(line)
-            except ValueError:
-                continue                        # (a damaged line is no answer)
-            if isinstance(answer, dict) and answer.get("done") == self._waiting:
+        for answer in self._lines.feed(chunk):  # (a damaged line is no answer)
+            if answer.get("done") == self._waiting:
                 self._waiting = None
                 return DONE
-            if isinstance(answer, dict) and answer.get("abort") == self._waiting:
+            if answer.get("abort") == self._waiting:
                 self._waiting = None
                 return ABORT
         return None

@@ -62,19 +62,19 @@ class ManualFixture:
 
     def lock(self, knee_rad: float) -> None:
         deg = math.degrees(knee_rad)
-        self._ask(Request("lock", f"Lock the machine's arm at a knee angle of {deg:.1f} deg (0 = full extension).",
+        self.ask(Request("lock", f"Lock the machine's arm at a knee angle of {deg:.1f} deg (0 = full extension).",
                           knee_deg=deg), at_rad=knee_rad)
         self.locked = True
 
     def release(self) -> None:
         if self.locked:
-            self._ask(Request("release", "Unlock the machine's arm so that the leg swings freely."))
+            self.ask(Request("release", "Unlock the machine's arm so that the leg swings freely."))
             self.locked = False
 
     def hold(self, knee_rad: float) -> None:
         deg = math.degrees(knee_rad)
         what = "Unlock the machine's arm. " if self.locked else ""
-        self._ask(Request("hold", f"{what}Hold the relaxed leg by the shank at {deg:.1f} deg (0 = full extension); "
+        self.ask(Request("hold", f"{what}Hold the relaxed leg by the shank at {deg:.1f} deg (0 = full extension); "
                                   f"let go at once when this terminal says LET GO.", knee_deg=deg), at_rad=knee_rad)
         self.locked = False
 
@@ -87,10 +87,10 @@ class ManualFixture:
         text = (f"Hang {mass_kg:g} kg on the arm at the load cell." if mass_kg else "Take the weight off the arm.")
         if mass_kg and self.mass_kg:
             text = f"Replace the {self.mass_kg:g} kg weight on the arm by {mass_kg:g} kg."
-        self._ask(Request("mass", text, mass_kg=mass_kg))
+        self.ask(Request("mass", text, mass_kg=mass_kg))
         self.mass_kg = mass_kg
 
-    def _ask(self, request: Request, at_rad: float | None = None) -> None:
+    def ask(self, request: Request, at_rad: float | None = None) -> None:
         """Ask, then wait for the answer with stimulation off and the clock paused (module docstring)."""
         with self.clock.paused():
             self.silence()
@@ -131,7 +131,7 @@ class CuedTaps:
     def announce(self, pulses: list[tuple[float, float]]) -> None:
         """Before a step with taps: say when they come (``(at_s, torque_Nm)`` from the step's start)."""
         when = ", ".join(f"{at:g} s" for at, _ in pulses)
-        self.fixture._ask(Request("taps", f"This step has {len(pulses)} tap(s) of the shank, at {when} from its "
+        self.fixture.ask(Request("taps", f"This step has {len(pulses)} tap(s) of the shank, at {when} from its "
                                           f"start: tap when this terminal says TAP."))
 
     def set_torque(self, torque_Nm: float) -> None:

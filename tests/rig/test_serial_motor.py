@@ -53,7 +53,8 @@ def test_the_motor_layer_limits_current_both_ways_and_stops_on_a_bad_command():
     assert motor.send(-100.0) == pytest.approx(14.0)     # falling is slew-limited too: 8 A -> 7 A
     assert motor.clamp_counts["ceiling"] >= 10 and motor.clamp_counts["slew"] >= 2
     clock.t += 0.01
-    assert motor.send(-0.0012345 * KT - 7.0 * KT + 7.0 * KT) is not None and drive.sent[-1] == 6000  # slew: 7 -> 6 A
+    motor.send(-0.0012345 * KT)                          # -1.2 mA asked: the slew allows 7 -> 6 A only
+    assert drive.sent[-1] == 6000
     with pytest.raises(SafetyLimitError, match="not a finite number"):
         motor.send(math.nan)
     assert drive.stops == 1                              # stopped before the error left
