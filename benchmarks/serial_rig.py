@@ -8,6 +8,9 @@ and drops, weights). Printed, for the emulated rig and, in the same run, for the
 the same virtual participant and seed:
 
 * the loop: samples, missed deadlines, late p99, jitter p99 (|period - 10 ms|), control_ms p99;
+* the machine's own pauses in the same run (benchmarks/machine_pauses.py: two bare processes that
+  stalled at the same moment), and which late samples they explain: a late sample is the machine's
+  when the pauses between the last on-time sample and it cover its lateness, else the loop's own;
 * the identification: the time it took (the protocol's own time plus the experimenter's waits),
   how many requests were answered, every fitted value against the plant's, and the tolerances of
   tests/identify/test_recovery.py (fesrun.analysis.plant_comparison.recovery_failures);
@@ -35,6 +38,8 @@ from pathlib import Path
 from typing import Iterator
 
 import numpy as np
+
+from machine_pauses import machine_pauses, overlap_s
 
 from fesrun.analysis.plant_comparison import compare, recovery_failures
 from fesrun.experiments.identify import prepare_identify, run_identify
@@ -65,13 +70,47 @@ def late_samples(path: Path) -> dict:
     return out
 
 
-def loop_figures(path: Path, deadlines: dict, rate_Hz: float = 100.0) -> dict:
+def late_causes(path: Path, pauses: list[tuple[float, float]]) -> dict:
+    """Split the late samples: ``{"machine": n, "own": [(step, sample, late ms), ...]}``.
+
+    A sample is late for the machine's reason when, with the machine's pauses since the last sample
+    that started on time taken out, it would have started on time too (0.1 ms: the watchers' grain).
+    """
+    machine, own = 0, []
+    for name, step in open_session(path).steps.items():
+        late = np.asarray(step.columns["late_ms"], float)
+        wall = np.asarray(step.columns["wall_s"], float)
+        on_time = -1
+        for k in range(late.size):
+            if late[k] <= 0:
+                on_time = k
+                continue
+            paused_ms = 1e3 * overlap_s(pauses, wall[max(on_time, 0)], wall[k])
+            if late[k] - paused_ms <= 0.1:
+                machine += 1
+            else:
+                own.append((name, k, round(float(late[k]), 2)))
+    return {"machine": machine, "own": own}
+
+
+def pause_figures(pauses: list[tuple[float, float]], wall_s: float) -> dict:
+    lengths = [1e3 * (b - a) for a, b in pauses]
+    return {"count": len(lengths), "longest_ms": round(max(lengths), 1) if lengths else 0.0,
+            "over_10_ms": sum(1 for x in lengths if x > 10.0), "per_hour": round(3600 * len(lengths) / wall_s, 1)}
+
+
+def loop_figures(path: Path, deadlines: dict, pauses: list | None = None, rate_Hz: float = 100.0) -> dict:
     period = periods_ms(path)
     jitter = np.abs(period - 1e3 / rate_Hz)
-    return {"samples": int(period.size), "missed": deadlines.get("missed"), "late_p99_ms": deadlines.get("late_p99_ms"),
-            "late_max_ms": deadlines.get("late_max_ms"),
-            "jitter_p99_ms": round(float(np.percentile(jitter, 99)), 3) if period.size else None,
-            "jitter_max_ms": round(float(jitter.max()), 3) if period.size else None}
+    out = {"samples": int(period.size), "missed": deadlines.get("missed"), "late_p99_ms": deadlines.get("late_p99_ms"),
+           "late_max_ms": deadlines.get("late_max_ms"),
+           "jitter_p99_ms": round(float(np.percentile(jitter, 99)), 3) if period.size else None,
+           "jitter_max_ms": round(float(jitter.max()), 3) if period.size else None}
+    if pauses is not None:
+        causes = late_causes(path, pauses)
+        out["missed_in_machine_pauses"], out["missed_own"] = causes["machine"], len(causes["own"])
+        out["own_late"] = causes["own"]
+    return out
 
 
 @contextmanager
@@ -107,16 +146,18 @@ def identification(plant_path: Path, protocol: Path, tmp: Path, emulated: bool) 
         s = plant.stimulation
         (subjects / "P1.yaml").write_text(f"id: P1\nstimulation: {{max_mA: {s.max_mA:g}, frequency_Hz: "
                                           f"{s.frequency_Hz:g}, pulse_width_us: {s.pulse_width_us:g}}}\n")
-        with emulated_rig(plant_path, tmp / "rig.yaml", SEED) as emulator:
+        with machine_pauses(tmp / "pauses") as pauses, emulated_rig(plant_path, tmp / "rig.yaml", SEED) as emulator:
             outcome = run_identify(prepare_identify("P1", protocol, subjects_dir=subjects, results_dir=results,
                                                     rig_path=tmp / "rig.yaml", seed=SEED))
         out["requests"] = emulator["output"].count("experimenter: ")
+        out["pauses"] = pause_figures(pauses, time.monotonic() - t0)
     else:
+        pauses = None
         outcome = run_identify(prepare_identify("P1", protocol, plant_path=plant_path, subjects_dir=subjects,
                                                 results_dir=results, seed=SEED))
     out["wall_s"] = round(time.monotonic() - t0, 1)
     out["protocol_s"] = round(outcome.protocol_time_s, 1)
-    out["loop"] = loop_figures(outcome.results_path, outcome.deadlines)
+    out["loop"] = loop_figures(outcome.results_path, outcome.deadlines, pauses)
     out["failures"] = recovery_failures(outcome.subject, plant)
     out["params"] = {name: (ident, true) for _, name, _, ident, true in compare(outcome.subject, plant).rows}
     out["subject_path"] = outcome.subject_path
@@ -125,33 +166,39 @@ def identification(plant_path: Path, protocol: Path, tmp: Path, emulated: bool) 
 
 
 def trial(plant_path: Path, subject_dir: Path, tmp: Path, emulated: bool, protocol: Path) -> dict:
+    t0 = time.monotonic()
     if emulated:
-        with emulated_rig(plant_path, tmp / "trial-rig.yaml", SEED + 1):
+        with machine_pauses(tmp / "trial-pauses") as pauses, emulated_rig(plant_path, tmp / "trial-rig.yaml", SEED + 1):
             outcome = run_trial(prepare_trial("nmpc", "P1", protocol, subjects_dir=subject_dir,
                                               results_dir=tmp / "results", rig_path=tmp / "trial-rig.yaml",
                                               seed=SEED + 1))
+        machine = {"pauses": pause_figures(pauses, time.monotonic() - t0)}
     else:
+        pauses, machine = None, {}
         outcome = run_trial(prepare_trial("nmpc", "P1", protocol, plant_path=plant_path, subjects_dir=subject_dir,
                                           results_dir=tmp / "results", seed=SEED + 1))
     m = outcome.metrics
     return {"rms_deg": m.get("rms_deg"), "ssrms_deg": m.get("ssrms_deg"),
             "control_ms_p99": (m.get("control_ms") or {}).get("p99"),
-            "loop": loop_figures(outcome.results_path, outcome.deadlines), "results_path": outcome.results_path}
+            "loop": loop_figures(outcome.results_path, outcome.deadlines, pauses), "results_path": outcome.results_path,
+            **machine}
 
 
-def figure(path: Path, emulated_sessions: list[Path]) -> None:
+def figure(path: Path, emulated_sessions: list[Path], loops: list[dict]) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.2), constrained_layout=True)
-    for ax, session, what in zip(axes, emulated_sessions, ("identification", "NMPC trial, 30 s")):
+    for ax, session, loop, what in zip(axes, emulated_sessions, loops, ("identification", "NMPC trial, 30 s")):
         period = periods_ms(session)
         ax.hist(period, bins=np.linspace(7.0, 13.0, 121), color="C0")
         ax.set_yscale("log")
         ax.set_xlabel("loop period (ms), 10 ms asked")
         ax.set_ylabel("samples")
         jitter = np.percentile(np.abs(period - 10.0), 99)
-        ax.set_title(f"{what}: {period.size} samples, jitter p99 {jitter:.2f} ms", fontsize=9)
+        ax.set_title(f"{what}: {period.size} samples, jitter p99 {jitter:.2f} ms\n"
+                     f"started late: {loop['missed_own']} for the loop's reason, {loop['missed_in_machine_pauses']} "
+                     f"in the machine's pauses", fontsize=9)
     fig.suptitle("SIMULATED: the serial rig's loop against its emulators (pseudo-terminals, real time)", fontsize=10)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
@@ -177,7 +224,8 @@ def main() -> None:
                            "trial": trial(plant_path, ident["subject_path"].parent, tmp / rig, emulated, args.trial)}
         if args.figure is not None:
             figure(args.figure, [report["emulated"]["identify"]["results_path"],
-                                 report["emulated"]["trial"]["results_path"]])
+                                 report["emulated"]["trial"]["results_path"]],
+                   [report["emulated"]["identify"]["loop"], report["emulated"]["trial"]["loop"]])
     print("SIMULATED (a virtual participant behind emulated devices; no person)")
     for rig, r in report.items():
         i, t = r["identify"], r["trial"]
@@ -187,12 +235,14 @@ def main() -> None:
               + (f", {i['requests']} experimenter requests/cues" if "requests" in i else ""))
         if paced:
             print(f"    loop: {json.dumps(i['loop'])}")
+            print(f"    the machine's pauses meanwhile (both watchers stalled): {json.dumps(i['pauses'])}")
             print(f"    late samples (step: [(sample, ms)]): {late_samples(i['results_path'])}")
         print(f"    recovery (tests' tolerances): {'all within' if not i['failures'] else '; '.join(i['failures'])}")
         print(f"  NMPC trial: RMS {t['rms_deg']:.2f} deg, SSRMS {t['ssrms_deg']:.2f} deg, control_ms p99 "
               f"{t['control_ms_p99']:.3f}")
         if paced:
             print(f"    loop: {json.dumps(t['loop'])}")
+            print(f"    the machine's pauses meanwhile: {json.dumps(t['pauses'])}")
     print("\nfitted values, simulated rig / emulated rig / plant:")
     sim, emu = report["simulated"]["identify"]["params"], report["emulated"]["identify"]["params"]
     for name, (value, true) in sim.items():

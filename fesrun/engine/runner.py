@@ -64,6 +64,7 @@ class Runner:
         self.late_s = 0.0           # how late the next sample starts (the last wait's overrun), s
         self.period_s = math.nan    # wall-clock time between the last two sample starts, s
         self._wall_s: float | None = None
+        self.started_s = math.nan   # the monotonic clock when the present sample started, s
 
     def run_step(self, step: Step, plan: StepPlan, link: ControlLink | None = None) -> StepRecord:
         """Execute one step's plan and return its record (also streamed to the store).
@@ -82,6 +83,7 @@ class Runner:
         self.store.begin_step(record, self.rig.calibration)
         # a step's first sample has no period (the time before it isn't the loop's); the next counts from it
         self.period_s, self._wall_s = math.nan, time.monotonic()
+        self.started_s = self._wall_s
         try:
             if plan.closed_loop:
                 self._closed_loop(step, plan, record, link)
@@ -123,12 +125,13 @@ class Runner:
                     hold(lock)
                 self._lock_rad = lock
                 self._wall_s = None         # (the next period isn't the loop's: a real rig's experimenter acted)
+                self.started_s = time.monotonic()
             reading = sensors.read()
             command = currents[k]
             applied = send(command)
             append(t, command, applied, CLAMP_CODES[safety.last_clamp], reading.encoder_counts, reading.force_N,
                    math.degrees(lock), segments[k], phases[k], self.late_s * 1e3,
-                   self.period_s * 1e3)
+                   self.period_s * 1e3, self.started_s)
             end_sample(k, t)
 
     def _set_disturbance(self, torque_Nm: float) -> None:
@@ -228,7 +231,7 @@ class Runner:
             for col, value in zip(est_cols, ctrl.estimates()):
                 col[i] = value
             append(t, current, got, CLAMP_CODES[stim_safety.last_clamp], reading.encoder_counts, reading.force_N,
-                   math.nan, segments[k], 0, self.late_s * 1e3, self.period_s * 1e3)
+                   math.nan, segments[k], 0, self.late_s * 1e3, self.period_s * 1e3, self.started_s)
             end_sample(k, t)
         self._set_disturbance(0.0)
         self._hang_weight(0.0)
@@ -257,7 +260,7 @@ class _SampleEnd:
         r.late_s = lateness
         wall = time.monotonic()             # (the next sample starts now: its period since the last start)
         r.period_s = wall - r._wall_s if r._wall_s is not None else math.nan
-        r._wall_s = wall
+        r._wall_s = r.started_s = wall
         if lateness > dt:
             self.late_streak += 1
             if self.late_streak >= r.max_late_samples:

@@ -27,6 +27,9 @@ COLUMNS: dict[str, tuple] = {
                                     "period: its jitter is the difference from the sample interval); NaN first"),
     "late_ms": (np.float32, "ms", "how late this sample started: the previous sample's work overran its "
                                   "interval by this much (0: on time)"),
+    "wall_s": (np.float64, "s", "the host's monotonic clock (CLOCK_MONOTONIC) when the sample started, after any "
+                                "wait for the experimenter: aligns samples with other recordings on the same "
+                                "machine; on the simulated rig, when it was computed"),
 }
 # Derived columns the writer adds from raw ones and the rig's calibration.
 DERIVED: dict[str, tuple] = {
@@ -75,7 +78,7 @@ class StepRecord:
         return {**COLUMNS, **self.extra}
 
     def append(self, t_s, command_mA, applied_mA, clamp, encoder_counts, force_N, lock_knee_deg, segment, phase,
-               late_ms=0.0, period_ms=math.nan):
+               late_ms=0.0, period_ms=math.nan, wall_s=math.nan):
         """Add one sample (called once per sample by the control loop)."""
         i = self.filled
         if i >= self.capacity:
@@ -92,6 +95,7 @@ class StepRecord:
         c["phase"][i] = phase
         c["late_ms"][i] = late_ms
         c["period_ms"][i] = period_ms
+        c["wall_s"][i] = wall_s
         self.filled = i + 1
 
     def _grow(self):

@@ -133,7 +133,8 @@ def test_the_example_hybrid_rig_file_is_valid_and_offers_the_knee_motor():
 
 
 def test_every_sample_records_the_loops_wall_clock_period(lab, rig_file, tmp_path, p1_subjects):
-    """period_ms: NaN for a step's first sample, then the wall-clock time between sample starts (sums to the step)."""
+    """period_ms: NaN for a step's first sample, then the wall-clock time between sample starts (sums to the step);
+    wall_s: each start on the monotonic clock, within the run's own span."""
     import math
     import numpy as np
     from fesrun.experiments.trial import prepare_trial, run_trial
@@ -145,9 +146,15 @@ def test_every_sample_records_the_loops_wall_clock_period(lab, rig_file, tmp_pat
                         "set_points: [[0, 10]], transient_s: [0, 0.5], ssrms_s: [0.5, 1]}\n")
     prepared = prepare_trial("pd", "P1", protocol, subjects_dir=subjects, results_dir=tmp_path / "results",
                              rig_path=rig_file)
+    import time
+    before = time.monotonic()
     outcome = run_trial(prepared)
+    after = time.monotonic()
     (step,) = open_session(outcome.results_path).steps.values()
     period = step.columns["period_ms"]
+    wall = step.columns["wall_s"]
+    assert before < wall[0] and wall[-1] < after
+    assert np.diff(wall) * 1e3 == pytest.approx(period[1:], abs=0.01)
     assert math.isnan(period[0]) and np.all(period[1:] > 0)
     # the periods add up to the step's own span on the wall clock (its t_s, the rig's wall clock)
     t = step.columns["t_s"]
