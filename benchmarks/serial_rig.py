@@ -71,25 +71,33 @@ def late_samples(path: Path) -> dict:
 
 
 def late_causes(path: Path, pauses: list[tuple[float, float]]) -> dict:
-    """Split the late samples: ``{"machine": n, "own": [(step, sample, late ms), ...]}``.
+    """Split the missed deadlines: ``{"machine": n, "own": [(step, sample, late ms), ...]}``.
 
-    A sample is late for the machine's reason when, with the machine's pauses since the last sample
-    that started on time taken out, it would have started on time too (0.1 ms: the watchers' grain).
+    A sample's ``late_ms`` is how far the work before it ran past its due time. It is the machine's
+    doing when the machine's pauses since the loop was last on schedule cover it (to the watchers'
+    0.1 ms grain): with them taken out, the work would have ended in time. "On schedule": a sample
+    that started at most 0.5 ms after its due time; due times on the wall clock come from ``t_s``
+    (session time: the wall clock less the experimenter's waits, which end a stretch: NaN period).
     """
     machine, own = 0, []
     for name, step in open_session(path).steps.items():
         late = np.asarray(step.columns["late_ms"], float)
         wall = np.asarray(step.columns["wall_s"], float)
-        on_time = -1
-        for k in range(late.size):
-            if late[k] <= 0:
-                on_time = k
-                continue
-            paused_ms = 1e3 * overlap_s(pauses, wall[max(on_time, 0)], wall[k])
-            if late[k] - paused_ms <= 0.1:
-                machine += 1
-            else:
-                own.append((name, k, round(float(late[k]), 2)))
+        t = np.asarray(step.columns["t_s"], float)
+        stretch = np.cumsum(np.isnan(np.asarray(step.columns["period_ms"], float)))
+        for s_id in np.unique(stretch):
+            idx = np.flatnonzero(stretch == s_id)
+            offset = np.min(wall[idx] - t[idx])          # due time on the wall clock = t_s + offset
+            on_schedule = None
+            for k in idx:
+                if late[k] > 0:
+                    start = t[on_schedule] + offset if on_schedule is not None else wall[idx[0]]
+                    if late[k] - 1e3 * overlap_s(pauses, start, wall[k]) <= 0.1:
+                        machine += 1
+                    else:
+                        own.append((name, int(k), round(float(late[k]), 2)))
+                if wall[k] - (t[k] + offset) <= 5e-4:
+                    on_schedule = k
     return {"machine": machine, "own": own}
 
 

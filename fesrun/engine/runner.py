@@ -53,9 +53,10 @@ class Runner:
     """
 
     def __init__(self, rig: Rig, store: SessionStore, sample_rate_Hz: float, progress: ProgressFn | None = None,
-                 max_late_samples: int = 5):
+                 max_late_samples: int = 5, paced: bool = False):
         self.rig = rig
         self.store = store
+        self.paced = paced          # the wall clock paces the loop: the store's writer keeps out of its samples
         self.quadriceps = rig.actuators[QUADRICEPS.name]      # where a plan's currents go
         self.dt_s = 1.0 / sample_rate_Hz
         self.progress = progress
@@ -256,6 +257,8 @@ class _SampleEnd:
             if isinstance(r.store.error, FesrunError):
                 raise r.store.error             # (StorageFull says what happened itself)
             raise DeviceError(f"writing the results file failed: {r.store.error}")
+        if r.paced:                         # (when the next sample is due, for the store's writer)
+            r.store.loop_due_s = time.monotonic() + (t + dt - r.rig.clock.now())
         lateness = r.rig.clock.wait_until(t + dt)
         r.late_s = lateness
         wall = time.monotonic()             # (the next sample starts now: its period since the last start)

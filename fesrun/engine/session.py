@@ -167,8 +167,7 @@ def _no_collector_pauses() -> Iterator[None]:
     """Keep Python's full garbage collections out of the sampled loop.
 
     A full collection walks every object the process holds (about 35 ms with fesrun's imports and
-    an identification's fits, measured): more than three samples at 100 Hz, and the cause of the
-    rare stalls a wall-clock run showed. :func:`settle_collector` runs a collection and freezes
+    an identification's fits, measured): more than three samples at 100 Hz. :func:`settle_collector` runs a collection and freezes
     what survives (``gc.freeze``: later collections skip it) before each step, where time doesn't
     count; within a step only what the step itself allocates is ever walked. Unfrozen at the end.
     """
@@ -205,7 +204,9 @@ def run_session(setup: SessionSetup, experiment: Experiment, progress: ProgressF
     except BaseException:
         rig.close()
         raise
-    runner = Runner(rig, store, protocol.sample_rate_Hz, progress=progress)
+    # (the jitter means something only where the wall clock paces the loop: a real rig, --realtime)
+    paced = setup.inputs.realtime or not RIG_KINDS[setup.rig.kind].simulated
+    runner = Runner(rig, store, protocol.sample_rate_Hz, progress=progress, paced=paced)
     late: list[np.ndarray] = []
     periods: list[np.ndarray] = []
     with guarded_run(rig, store), _short_switch_interval(), _no_collector_pauses():
@@ -219,8 +220,6 @@ def run_session(setup: SessionSetup, experiment: Experiment, progress: ProgressF
             periods.append(np.array(record.view()["period_ms"], dtype=float))
             experiment.after_step(step, plan, record, rig, store)
         rig.stop()
-        # (the jitter means something only where the wall clock paces the loop: a real rig, --realtime)
-        paced = setup.inputs.realtime or not RIG_KINDS[setup.rig.kind].simulated
         deadlines = deadline_summary(late, periods if paced else None, protocol.dt_s * 1e3)
         store.set_attrs(deadlines=deadlines)
         experiment.finish(rig, store)

@@ -10,7 +10,14 @@ Layout of ``<results>/<subject>/<UTC start>_<kind>.h5``::
     /fits/<name>      attrs: scalar results; datasets: array results
 
 Crash safety. A writer thread appends the new rows of every running step (one append per column)
-and flushes the file every ``flush_interval_s``; every other change is flushed at once too. HDF5
+and flushes the file every ``flush_interval_s``; every other change is flushed at once too.
+
+The loop first. h5py keeps Python's interpreter lock through each call, and a flush's calls add up
+to 3-6 ms (up to 17 ms measured): time a wall-clock loop at 100 Hz would otherwise wait for in the
+middle of a sample (``benchmarks/writer_stalls.py``). So the loop tells the store when its next
+sample is due (:attr:`SessionStore.loop_due_s`), and the writer thread works only in the loop's idle
+time: it starts no call within :data:`QUIET_BEFORE_s` of that, and none while the sample runs (up to
+:data:`LOOP_BUSY_s` after it; later the loop isn't sampling: a prompt, a fit). HDF5
 keeps changes in memory until a flush, then writes raw data first and the superblock last, so a
 process killed (SIGKILL, a crash) between flushes leaves the file as of its last flush; only a kill
 during the few small metadata writes of a flush could tear it. Data not fsync'ed: a power cut may
@@ -28,11 +35,13 @@ the reader (:func:`decode_attr`), so a reader gets back what the writer was give
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 import socket
 import resource
 import threading
+import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
@@ -50,6 +59,8 @@ from ..rig.interfaces import Calibration
 
 FORMAT = "fesrun-session-1"
 CHUNK_ROWS = 4096
+QUIET_BEFORE_s = 0.003      # the writer starts no h5py call this close to the loop's next sample (its calls: < 1.1 ms)
+LOOP_BUSY_s = 0.02          # ... nor this long after it (the sample's work); later, the loop isn't sampling
 STALE_REASON = ("the process writing it ended without closing it (killed or crashed); "
                 "samples up to its last flush are kept")
 # Root attributes the store owns; the caller's attrs may not overwrite them.
@@ -243,6 +254,7 @@ class SessionStore:
         self.stale_marked = stale_marked
         self.error: BaseException | None = None
         self.out_of_room = False            # set when the writer stopped for want of room: no more rows
+        self.loop_due_s = -math.inf         # when the wall-clock loop's next sample is due (time.monotonic()), s
         self._file = file
         self._flush_interval_s = flush_interval_s
         self._lock = threading.Lock()       # every h5py call on this file is made under it
@@ -375,8 +387,17 @@ class SessionStore:
         """Return how many rows of the registered ``record`` were on disk at the last flush."""
         return self._streams[record.group].written
 
-    def _append(self, stream: _Stream, n: int) -> None:
-        """Write rows ``[stream.written, n)`` of every column: one append per dataset."""
+    def _yield_to_loop(self) -> None:
+        """Wait while the loop's next sample is near or running (module docstring: the loop first)."""
+        while True:
+            now, due = time.monotonic(), self.loop_due_s
+            if now < due - QUIET_BEFORE_s or now > due + LOOP_BUSY_s:
+                return
+            time.sleep(0.0005)
+
+    def _append(self, stream: _Stream, n: int, yielding: bool = False) -> None:
+        """Write rows ``[stream.written, n)`` of every column: one append per dataset (``yielding``:
+        each in the loop's idle time)."""
         lo, cal = stream.written, stream.calibration
         self._check_room(stream, lo, n)
         cols = stream.record.columns   # read after ``filled``: rows below it are final in either copy
@@ -384,6 +405,8 @@ class SessionStore:
         rows["knee_deg"] = np.degrees(cal.knee_rad(rows["encoder_counts"].astype(np.float64)))
         rows["torque_Nm"] = cal.torque_Nm(rows["force_N"])
         for name, ds in stream.datasets.items():
+            if yielding:
+                self._yield_to_loop()
             ds.resize((n,))
             ds[lo:n] = rows[name]
 
@@ -400,15 +423,18 @@ class SessionStore:
             raise StorageFull(f"no room left for the results file {self.path} ({room / 1e6:.2f} MB left on its "
                               f"disk or under the file-size limit)")   # (the guard says what is kept)
 
-    def _write_pending(self) -> None:
-        """Append every registered record's new rows, then flush (caller holds the lock)."""
+    def _write_pending(self, yielding: bool = False) -> None:
+        """Append every registered record's new rows, then flush (caller holds the lock; ``yielding``:
+        the writer thread, which works in the loop's idle time)."""
         done = []
         for stream in self._streams.values():
             n = stream.record.filled   # read once: the loop may add rows meanwhile
             if n > stream.written:
-                self._append(stream, n)
+                self._append(stream, n, yielding)
                 done.append((stream, n))
         if done:
+            if yielding:
+                self._yield_to_loop()
             self._file.flush()
             # counted only once flushed; rewriting rows after a failed flush is harmless
             for stream, n in done:
@@ -418,7 +444,7 @@ class SessionStore:
         while not self._stop.wait(self._flush_interval_s):
             try:
                 with self._lock:
-                    self._write_pending()
+                    self._write_pending(yielding=True)
             except Exception as exc:   # kept for the control loop; the thread writes no more
                 self.error = exc
                 return
