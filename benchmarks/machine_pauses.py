@@ -1,15 +1,19 @@
-"""The machine's own pauses: a bare process that sleeps 1 ms at a time and logs every longer gap.
+"""The machine's own pauses: on each CPU, a bare process that sleeps 1 ms at a time and logs every longer gap.
 
-A baseline for a real-time figure in the same run. It runs no fesrun code, so when it and a second
-copy of it stall at the same moment, the machine itself stopped running processes (on a virtual
-machine: the hypervisor didn't schedule its CPUs), and a sample of fesrun's loop that started late
-then was late for the machine's reason, not the loop's.
+A baseline for a real-time figure in the same run. A watcher runs no fesrun code, needs the CPU for
+microseconds and, where it may (root), runs at a real-time priority, so it takes its CPU from any
+ordinary process the moment it wakes (without that, a busy process can keep it waiting ~4 ms,
+measured); so when the watcher pinned to a CPU stalls, that CPU ran none of the processes for
+that long (on a virtual machine: the hypervisor didn't run it, or the kernel
+kept it). A sample of a loop pinned to that CPU that was late then was late for the machine's
+reason, not the loop's. When every CPU's watcher stalls at once, the whole machine paused.
 
-    python benchmarks/machine_pauses.py OUT.txt      # until killed; one "start end" line per gap (monotonic s)
+    python benchmarks/machine_pauses.py OUT.txt CPU  # until killed; one "start end" line per gap (monotonic s)
 """
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import time
@@ -52,20 +56,29 @@ def common(a: list[tuple[float, float]], b: list[tuple[float, float]]) -> list[t
 
 
 @contextmanager
-def machine_pauses(folder: Path) -> Iterator[list[tuple[float, float]]]:
-    """Two watchers for the block's duration; the yielded list is filled, once they stop, with the
-    intervals where both stalled at once (the machine's pauses)."""
+def machine_pauses(folder: Path, cpus: list[int]) -> Iterator[dict[int, list[tuple[float, float]]]]:
+    """A watcher on each of ``cpus`` for the block's duration; the yielded ``{cpu: gaps}`` is filled once
+    they stop (see :func:`whole_machine` for the pauses of every CPU at once)."""
     folder.mkdir(parents=True, exist_ok=True)
-    paths = [folder / f"gaps-{n}.txt" for n in (1, 2)]
-    watchers = [subprocess.Popen([sys.executable, __file__, str(p)]) for p in paths]
-    pauses: list[tuple[float, float]] = []
+    paths = {cpu: folder / f"gaps-cpu{cpu}.txt" for cpu in cpus}
+    watchers = [subprocess.Popen([sys.executable, __file__, str(path), str(cpu)]) for cpu, path in paths.items()]
+    gaps: dict[int, list[tuple[float, float]]] = {}
     try:
-        yield pauses
+        yield gaps
     finally:
         for w in watchers:
             w.kill()
             w.wait()
-        pauses.extend(common(*(read_gaps(p) for p in paths)))
+        gaps.update({cpu: read_gaps(path) for cpu, path in paths.items()})
+
+
+def whole_machine(gaps: dict[int, list[tuple[float, float]]]) -> list[tuple[float, float]]:
+    """The intervals where every CPU's watcher stalled at once."""
+    lists = list(gaps.values())
+    out = lists[0] if lists else []
+    for other in lists[1:]:
+        out = common(out, other)
+    return out
 
 
 def overlap_s(pauses: list[tuple[float, float]], lo: float, hi: float) -> float:
@@ -74,4 +87,9 @@ def overlap_s(pauses: list[tuple[float, float]], lo: float, hi: float) -> float:
 
 
 if __name__ == "__main__":
+    os.sched_setaffinity(0, {int(sys.argv[2])})
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+    except PermissionError:
+        pass
     watch(Path(sys.argv[1]))

@@ -8,9 +8,11 @@ and drops, weights). Printed, for the emulated rig and, in the same run, for the
 the same virtual participant and seed:
 
 * the loop: samples, missed deadlines, late p99, jitter p99 (|period - 10 ms|), control_ms p99;
-* the machine's own pauses in the same run (benchmarks/machine_pauses.py: two bare processes that
-  stalled at the same moment), and which late samples they explain: a late sample is the machine's
-  when the pauses between the last on-time sample and it cover its lateness, else the loop's own;
+* the machine's own pauses in the same run (benchmarks/machine_pauses.py: a bare watcher process
+  pinned to each CPU), and which missed deadlines they explain. This process (the host) is pinned
+  to the last CPU and the emulator to the others, so a stall of the last CPU's watcher is a time
+  the host's CPU ran nothing: a late sample is the machine's when such stalls since the loop was
+  last on schedule cover its lateness, else the loop's own;
 * the identification: the time it took (the protocol's own time plus the experimenter's waits),
   how many requests were answered, every fitted value against the plant's, and the tolerances of
   tests/identify/test_recovery.py (fesrun.analysis.plant_comparison.recovery_failures);
@@ -39,7 +41,7 @@ from typing import Iterator
 
 import numpy as np
 
-from machine_pauses import machine_pauses, overlap_s
+from machine_pauses import machine_pauses, overlap_s, whole_machine
 
 from fesrun.analysis.plant_comparison import compare, recovery_failures
 from fesrun.experiments.identify import prepare_identify, run_identify
@@ -101,10 +103,19 @@ def late_causes(path: Path, pauses: list[tuple[float, float]]) -> dict:
     return {"machine": machine, "own": own}
 
 
-def pause_figures(pauses: list[tuple[float, float]], wall_s: float) -> dict:
-    lengths = [1e3 * (b - a) for a, b in pauses]
-    return {"count": len(lengths), "longest_ms": round(max(lengths), 1) if lengths else 0.0,
-            "over_10_ms": sum(1 for x in lengths if x > 10.0), "per_hour": round(3600 * len(lengths) / wall_s, 1)}
+def pause_figures(gaps: dict[int, list[tuple[float, float]]], wall_s: float) -> dict:
+    """The host CPU's stalls and the whole machine's (every CPU's watcher at once): count, longest, > 10 ms."""
+    def figures(pauses):
+        lengths = [1e3 * (b - a) for a, b in pauses]
+        return {"count": len(lengths), "longest_ms": round(max(lengths), 1) if lengths else 0.0,
+                "over_10_ms": sum(1 for x in lengths if x > 10.0)}
+    return {"host_cpu": figures(gaps.get(HOST_CPU, [])), "whole_machine": figures(whole_machine(gaps)),
+            "wall_s": round(wall_s, 1)}
+
+
+CPUS = sorted(os.sched_getaffinity(0))
+HOST_CPU = CPUS[-1]                     # this process; the emulator gets the others (one CPU: shared)
+DEVICE_CPUS = set(CPUS[:-1]) or {HOST_CPU}
 
 
 def loop_figures(path: Path, deadlines: dict, pauses: list | None = None, rate_Hz: float = 100.0) -> dict:
@@ -128,7 +139,8 @@ def emulated_rig(plant_path: Path, rig_file: Path, seed: int) -> Iterator[dict]:
     emulator = subprocess.Popen([sys.executable, "-m", "fesrun", "rig", "emulate", "--plant", str(plant_path),
                                  "--rig-file", str(rig_file), "--seed", str(seed)],
                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                                env={**os.environ, "COLUMNS": "200"})
+                                env={**os.environ, "COLUMNS": "200"},
+                                preexec_fn=lambda: os.sched_setaffinity(0, DEVICE_CPUS))
     result = {"output": ""}
     try:
         deadline = time.monotonic() + 60
@@ -154,11 +166,12 @@ def identification(plant_path: Path, protocol: Path, tmp: Path, emulated: bool) 
         s = plant.stimulation
         (subjects / "P1.yaml").write_text(f"id: P1\nstimulation: {{max_mA: {s.max_mA:g}, frequency_Hz: "
                                           f"{s.frequency_Hz:g}, pulse_width_us: {s.pulse_width_us:g}}}\n")
-        with machine_pauses(tmp / "pauses") as pauses, emulated_rig(plant_path, tmp / "rig.yaml", SEED) as emulator:
+        with machine_pauses(tmp / "pauses", CPUS) as gaps, emulated_rig(plant_path, tmp / "rig.yaml", SEED) as emulator:
             outcome = run_identify(prepare_identify("P1", protocol, subjects_dir=subjects, results_dir=results,
                                                     rig_path=tmp / "rig.yaml", seed=SEED))
         out["requests"] = emulator["output"].count("experimenter: ")
-        out["pauses"] = pause_figures(pauses, time.monotonic() - t0)
+        out["pauses"] = pause_figures(gaps, time.monotonic() - t0)
+        pauses = gaps[HOST_CPU]
     else:
         pauses = None
         outcome = run_identify(prepare_identify("P1", protocol, plant_path=plant_path, subjects_dir=subjects,
@@ -176,11 +189,12 @@ def identification(plant_path: Path, protocol: Path, tmp: Path, emulated: bool) 
 def trial(plant_path: Path, subject_dir: Path, tmp: Path, emulated: bool, protocol: Path) -> dict:
     t0 = time.monotonic()
     if emulated:
-        with machine_pauses(tmp / "trial-pauses") as pauses, emulated_rig(plant_path, tmp / "trial-rig.yaml", SEED + 1):
+        with machine_pauses(tmp / "trial-pauses", CPUS) as gaps, emulated_rig(plant_path, tmp / "trial-rig.yaml", SEED + 1):
             outcome = run_trial(prepare_trial("nmpc", "P1", protocol, subjects_dir=subject_dir,
                                               results_dir=tmp / "results", rig_path=tmp / "trial-rig.yaml",
                                               seed=SEED + 1))
-        machine = {"pauses": pause_figures(pauses, time.monotonic() - t0)}
+        machine = {"pauses": pause_figures(gaps, time.monotonic() - t0)}
+        pauses = gaps[HOST_CPU]
     else:
         pauses, machine = None, {}
         outcome = run_trial(prepare_trial("nmpc", "P1", protocol, plant_path=plant_path, subjects_dir=subject_dir,
@@ -205,8 +219,8 @@ def figure(path: Path, emulated_sessions: list[Path], loops: list[dict]) -> None
         ax.set_ylabel("samples")
         jitter = np.percentile(np.abs(period - 10.0), 99)
         ax.set_title(f"{what}: {period.size} samples, jitter p99 {jitter:.2f} ms\n"
-                     f"started late: {loop['missed_own']} for the loop's reason, {loop['missed_in_machine_pauses']} "
-                     f"in the machine's pauses", fontsize=9)
+                     f"missed deadlines: {loop['missed_own']} the loop's own, {loop['missed_in_machine_pauses']} "
+                     f"while its CPU ran nothing", fontsize=9)
     fig.suptitle("SIMULATED: the serial rig's loop against its emulators (pseudo-terminals, real time)", fontsize=10)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
@@ -220,6 +234,7 @@ def main() -> None:
     parser.add_argument("--keep", type=Path, default=None, help="keep the session files in this folder")
     args = parser.parse_args()
     plant_path = find_virtual_subject("P1")
+    os.sched_setaffinity(0, {HOST_CPU})
     report = {}
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name) if args.keep is None else args.keep
@@ -243,7 +258,7 @@ def main() -> None:
               + (f", {i['requests']} experimenter requests/cues" if "requests" in i else ""))
         if paced:
             print(f"    loop: {json.dumps(i['loop'])}")
-            print(f"    the machine's pauses meanwhile (both watchers stalled): {json.dumps(i['pauses'])}")
+            print(f"    the machine's pauses meanwhile (benchmarks/machine_pauses.py): {json.dumps(i['pauses'])}")
             print(f"    late samples (step: [(sample, ms)]): {late_samples(i['results_path'])}")
         print(f"    recovery (tests' tolerances): {'all within' if not i['failures'] else '; '.join(i['failures'])}")
         print(f"  NMPC trial: RMS {t['rms_deg']:.2f} deg, SSRMS {t['ssrms_deg']:.2f} deg, control_ms p99 "

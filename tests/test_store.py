@@ -118,6 +118,29 @@ def test_streams_while_rows_keep_coming(tmp_path):
     np.testing.assert_array_equal(step.columns["t_s"], expected(2000)["t_s"])
 
 
+def test_the_writer_keeps_out_of_the_loops_samples(tmp_path):
+    """With a wall-clock loop's next sample always near (loop_due_s), the writer makes no h5py call;
+    it writes in the loop's idle time, and when the loop stops sampling."""
+    store = SessionStore.create(tmp_path, "P1", "trial", {}, flush_interval_s=0.02)
+    record = StepRecord("01_sinusoid", {}, capacity=10_000)
+    store.begin_step(record, CAL)
+    fill(record, 0, 500)
+    until = time.monotonic() + 0.3                 # 15 flush intervals with a sample always about to start
+    while time.monotonic() < until:
+        store.loop_due_s = time.monotonic() + 0.5 * store_mod.QUIET_BEFORE_s
+        time.sleep(0.0005)
+    assert store.rows_flushed(record) == 0
+    # samples due every 10 ms, the loop idle between them: the writer catches up there
+    for k in range(30):
+        store.loop_due_s = time.monotonic() + 0.01
+        time.sleep(0.01)
+    assert store.rows_flushed(record) == 500
+    fill(record, 500, 700)
+    store.loop_due_s = time.monotonic()            # the last sample: then the loop stops (a prompt, a fit)
+    wait_for(lambda: store.rows_flushed(record) == 700, timeout_s=1.0)
+    store.finish("complete")
+
+
 def test_sigkill_keeps_flushed_rows(tmp_path):
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
     child = subprocess.Popen([sys.executable, str(ROOT / "tests" / "store_child.py"), str(tmp_path), "0.1"],

@@ -11,10 +11,12 @@ One sample of the loop, in this order:
 
 Any exception, Ctrl-C or SIGTERM stops stimulation *first*, then the session is marked aborted and
 its samples are kept. A realtime run that misses its deadline ``max_late_samples`` times in a row
-stops the same way. Every sample records how late it started (``late_ms``: the previous sample's
-work overran its interval by that much), the loop's wall-clock period (``period_ms``: its jitter
-is the difference from the sample interval) and a closed-loop one how long the controller's whole
-update took (``control_ms``).
+stops the same way. Every sample records how far the previous sample's work ran past its due time
+(``late_ms``: a missed deadline), when it started on the monotonic clock (``wall_s``), the loop's
+wall-clock period (``period_ms``: its jitter is the difference from the sample interval) and a
+closed-loop one how long the controller's whole update took (``control_ms``). On a wall-clock
+rig the runner tells the store when the next sample is due, and the store's writer keeps its
+h5py calls (which hold Python's interpreter lock) out of the samples.
 """
 from __future__ import annotations
 

@@ -25,8 +25,8 @@ COLUMNS: dict[str, tuple] = {
     "phase": (np.int8, "", "index into the step's phase_names attribute"),
     "period_ms": (np.float32, "ms", "wall-clock time from the previous sample's start to this one's (the loop's "
                                     "period: its jitter is the difference from the sample interval); NaN first"),
-    "late_ms": (np.float32, "ms", "how late this sample started: the previous sample's work overran its "
-                                  "interval by this much (0: on time)"),
+    "late_ms": (np.float32, "ms", "how far the previous sample's work ran past this sample's due time: a "
+                                  "missed deadline (0: in time; a late wake-up shows in period_ms)"),
     "wall_s": (np.float64, "s", "the host's monotonic clock (CLOCK_MONOTONIC) when the sample started, after any "
                                 "wait for the experimenter: aligns samples with other recordings on the same "
                                 "machine; on the simulated rig, when it was computed"),
