@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fesrun.engine.session import SWITCH_INTERVAL_S
+from fesrun.engine.realtime import SWITCH_INTERVAL_S
 from fesrun.io.records import StepRecord
 from fesrun.io.store import SessionStore
 from fesrun.rig.interfaces import Calibration

@@ -12,12 +12,8 @@ An experiment (identify, trial, and the kinds to come) is two halves:
 
 from __future__ import annotations
 
-import gc
-import sys
-from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Iterator
 from typing import Protocol as TypingProtocol
 
 import numpy as np
@@ -33,6 +29,7 @@ from ..rig.interfaces import Rig
 from ..rig.kinds import RigDescription, RigInputs
 from .guard import guarded_run, held_signals, take_deferred
 from .link import ControlLink
+from .realtime import locked_memory, no_collector_pauses, settle_collector, short_switch_interval
 from .runner import ProgressFn, Runner
 
 
@@ -125,25 +122,6 @@ def run_attrs(setup: SessionSetup) -> dict:
     return attrs
 
 
-SWITCH_INTERVAL_S = 0.001
-
-
-@contextmanager
-def _short_switch_interval() -> Iterator[None]:
-    """Let the loop take the interpreter back within 1 ms (Python's default: 5 ms) while it runs.
-
-    The store's writer thread shares the interpreter with the sampled loop; between bytecodes
-    Python hands it over at most every switch interval, so this bounds how long the writer (or
-    any other thread) can keep a sample of the loop waiting.
-    """
-    previous = sys.getswitchinterval()
-    sys.setswitchinterval(SWITCH_INTERVAL_S)
-    try:
-        yield
-    finally:
-        sys.setswitchinterval(previous)
-
-
 def deadline_summary(late_ms: list[np.ndarray], period_ms: list[np.ndarray] | None = None,
                      dt_ms: float | None = None) -> dict:
     """Return ``{missed, late_p99_ms, late_max_ms, jitter_p99_ms}`` from every step's ``late_ms`` and ``period_ms``.
@@ -160,27 +138,6 @@ def deadline_summary(late_ms: list[np.ndarray], period_ms: list[np.ndarray] | No
         periods = periods[np.isfinite(periods)]
         out["jitter_p99_ms"] = float(np.percentile(np.abs(periods - dt_ms), 99)) if periods.size else 0.0
     return out
-
-
-@contextmanager
-def _no_collector_pauses() -> Iterator[None]:
-    """Keep Python's full garbage collections out of the sampled loop.
-
-    A full collection walks every object the process holds (about 35 ms with fesrun's imports and
-    an identification's fits, measured): more than three samples at 100 Hz. :func:`settle_collector` runs a collection and freezes
-    what survives (``gc.freeze``: later collections skip it) before each step, where time doesn't
-    count; within a step only what the step itself allocates is ever walked. Unfrozen at the end.
-    """
-    try:
-        yield
-    finally:
-        gc.unfreeze()
-
-
-def settle_collector() -> None:
-    """Collect, then freeze the survivors (see :func:`_no_collector_pauses`); called between steps."""
-    gc.collect()
-    gc.freeze()
 
 
 def run_session(setup: SessionSetup, experiment: Experiment, progress: ProgressFn | None = None) -> SessionResult:
@@ -209,7 +166,8 @@ def run_session(setup: SessionSetup, experiment: Experiment, progress: ProgressF
     runner = Runner(rig, store, protocol.sample_rate_Hz, progress=progress, paced=paced)
     late: list[np.ndarray] = []
     periods: list[np.ndarray] = []
-    with guarded_run(rig, store), _short_switch_interval(), _no_collector_pauses():
+    with guarded_run(rig, store), short_switch_interval(), no_collector_pauses(), locked_memory(paced) as memory:
+        store.set_attrs(memory_lock=memory)
         rig.start(stim["frequency_Hz"], stim["pulse_width_us"])
         for step in protocol.steps:
             plan = experiment.plan(step)
