@@ -220,7 +220,7 @@ def figure(path: Path, emulated_sessions: list[Path], loops: list[dict]) -> None
         jitter = np.percentile(np.abs(period - 10.0), 99)
         ax.set_title(f"{what}: {period.size} samples, jitter p99 {jitter:.2f} ms\n"
                      f"missed deadlines: {loop['missed_own']} the loop's own, {loop['missed_in_machine_pauses']} "
-                     f"while its CPU ran nothing", fontsize=9)
+                     f"while its CPU ran nothing", fontsize=8)
     fig.suptitle("SIMULATED: the serial rig's loop against its emulators (pseudo-terminals, real time)", fontsize=10)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
