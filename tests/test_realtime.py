@@ -6,8 +6,6 @@ import gc
 import os
 import sys
 
-import pytest
-
 from fesrun.engine import realtime
 from fesrun.experiments.identify import prepare_identify, run_identify
 from fesrun.io.store import open_session
