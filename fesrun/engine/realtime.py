@@ -1,6 +1,7 @@
 """What the process does to keep a wall-clock loop's samples on time (the session's, around its steps).
 
-Measured causes of a sample starting late on a 100 Hz loop, and what is done about each:
+What can make a 100 Hz loop miss a deadline from inside its own process (measured, but for the
+last: likely, not proven), and what is done about each:
 
 * another thread holding Python's interpreter: the switch interval is 1 ms while a session runs
   (:func:`short_switch_interval`), and the store's writer works in the loop's idle time (see
