@@ -118,9 +118,14 @@ def test_streams_while_rows_keep_coming(tmp_path):
     np.testing.assert_array_equal(step.columns["t_s"], expected(2000)["t_s"])
 
 
-def test_the_writer_keeps_out_of_the_loops_samples(tmp_path):
+def test_the_writer_keeps_out_of_the_loops_samples(tmp_path, monkeypatch):
     """With a wall-clock loop's next sample always near (loop_due_s), the writer makes no h5py call;
     it writes in the loop's idle time, and when the loop stops sampling."""
+    monkeypatch.setattr(store_mod, "LOOP_BUSY_s", 0.2)     # (longer than a stall of this test's own thread)
+    appends = []                                            # when the writer changed a dataset
+    resize = h5py.Dataset.resize
+    monkeypatch.setattr(h5py.Dataset, "resize", lambda ds, *a, **k: (appends.append(time.monotonic()),
+                                                                     resize(ds, *a, **k))[1])
     store = SessionStore.create(tmp_path, "P1", "trial", {}, flush_interval_s=0.02)
     record = StepRecord("01_sinusoid", {}, capacity=10_000)
     store.begin_step(record, CAL)
@@ -129,12 +134,13 @@ def test_the_writer_keeps_out_of_the_loops_samples(tmp_path):
     while time.monotonic() < until:
         store.loop_due_s = time.monotonic() + 0.5 * store_mod.QUIET_BEFORE_s
         time.sleep(0.0005)
-    assert store.rows_flushed(record) == 0
+    assert store.rows_flushed(record) == 0 and not appends
     # samples due every 10 ms, the loop idle between them: the writer catches up there
-    for k in range(30):
+    deadline = time.monotonic() + 5.0
+    while store.rows_flushed(record) < 500 and time.monotonic() < deadline:
         store.loop_due_s = time.monotonic() + 0.01
         time.sleep(0.01)
-    assert store.rows_flushed(record) == 500
+    assert store.rows_flushed(record) == 500 and appends
     fill(record, 500, 700)
     store.loop_due_s = time.monotonic()            # the last sample: then the loop stops (a prompt, a fit)
     wait_for(lambda: store.rows_flushed(record) == 700, timeout_s=1.0)

@@ -13,11 +13,13 @@ Crash safety. A writer thread appends the new rows of every running step (one ap
 and flushes the file every ``flush_interval_s``; every other change is flushed at once too.
 
 The loop first. h5py keeps Python's interpreter lock through each call, and a flush's calls add up
-to 3-6 ms (up to 17 ms measured): time a wall-clock loop at 100 Hz would otherwise wait for in the
-middle of a sample (``benchmarks/writer_stalls.py``). So the loop tells the store when its next
-sample is due (:attr:`SessionStore.loop_due_s`), and the writer thread works only in the loop's idle
-time: it starts no call within :data:`QUIET_BEFORE_s` of that, and none while the sample runs (up to
-:data:`LOOP_BUSY_s` after it; later the loop isn't sampling: a prompt, a fit). HDF5
+to 3-6 ms (measured): a loop in the same process that wants the interpreter back meanwhile waits
+up to a switch interval each time, or a whole call that runs long. So the loop tells the store when
+its next sample is due (:attr:`SessionStore.loop_due_s`), and the writer thread works only in the
+loop's idle time: it starts no call within :data:`QUIET_BEFORE_s` of that, and none while the sample
+runs (up to :data:`LOOP_BUSY_s` after it; later the loop isn't sampling: a prompt, a fit). At the
+session's 1 ms switch interval the gain is too small to measure here (``benchmarks/writer_stalls.py``);
+it is a guarantee that the writer never competes with a sample. HDF5
 keeps changes in memory until a flush, then writes raw data first and the superblock last, so a
 process killed (SIGKILL, a crash) between flushes leaves the file as of its last flush; only a kill
 during the few small metadata writes of a flush could tear it. Data not fsync'ed: a power cut may
