@@ -494,6 +494,7 @@ def rig_emulate(
     """Emulate a serial rig."""
     import time
     from .io.atomic import write_atomic
+    from .engine.realtime import settle_collector
     from .io.subjects import load_subject
     from .rig.emulated_lab import EmulatedLab, LabSettings
     from .rig.lab_faults import EVENTS, LinkFaults
@@ -502,9 +503,7 @@ def rig_emulate(
     link = LinkFaults(drop_acks, duplicate_acks, corrupt_acks, late_acks_ms, duplicate_samples, corrupt_samples, seed)
     subject = load_subject(plant, require_model=True)
     with EmulatedLab(subject, LabSettings(motor_Nm_per_A=motor_Nm_per_A), seed=seed) as lab:
-        import gc
-        gc.collect()
-        gc.freeze()     # (a full collection walks every object, ~30 ms: a stall no board has; later ones skip these)
+        settle_collector()      # (a full collection, ~30 ms, would be a stall no board has; later ones skip these)
         if link.any:
             link.apply(lab)
         write_atomic(rig_file, lab.rig_file())

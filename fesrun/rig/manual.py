@@ -63,7 +63,7 @@ class ManualFixture:
     def lock(self, knee_rad: float) -> None:
         deg = math.degrees(knee_rad)
         self.ask(Request("lock", f"Lock the machine's arm at a knee angle of {deg:.1f} deg (0 = full extension).",
-                          knee_deg=deg), at_rad=knee_rad)
+                         knee_deg=deg), at_rad=knee_rad)
         self.locked = True
 
     def release(self) -> None:
@@ -75,7 +75,7 @@ class ManualFixture:
         deg = math.degrees(knee_rad)
         what = "Unlock the machine's arm. " if self.locked else ""
         self.ask(Request("hold", f"{what}Hold the relaxed leg by the shank at {deg:.1f} deg (0 = full extension); "
-                                  f"let go at once when this terminal says LET GO.", knee_deg=deg), at_rad=knee_rad)
+                                 f"let go at once when this terminal says LET GO.", knee_deg=deg), at_rad=knee_rad)
         self.locked = False
 
     def let_go(self) -> None:
@@ -132,7 +132,7 @@ class CuedTaps:
         """Before a step with taps: say when they come (``(at_s, torque_Nm)`` from the step's start)."""
         when = ", ".join(f"{at:g} s" for at, _ in pulses)
         self.fixture.ask(Request("taps", f"This step has {len(pulses)} tap(s) of the shank, at {when} from its "
-                                          f"start: tap when this terminal says TAP."))
+                                         f"start: tap when this terminal says TAP."))
 
     def set_torque(self, torque_Nm: float) -> None:
         if torque_Nm:
