@@ -71,7 +71,7 @@ class PreparedTrial:
                  "controller_settings_source": self.settings_source, "subject_path": str(self.subject_path),
                  "subject": subject_text(self.subject)}
         return SessionSetup(self.subject.id, f"trial-{self.controller}", self.protocol, self.rig.description,
-                            RigInputs(self.limits, self.seed, realtime, self.rig.plant), self.rig.plant_path,
+                            RigInputs(self.limits, self.seed, realtime, self.rig.plant, self.subject.motor), self.rig.plant_path,
                             self.results_dir, attrs)
 
 

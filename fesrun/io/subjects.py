@@ -23,7 +23,7 @@ plausible range (outside it the file loads, and :attr:`Subject.warnings` says wh
 from __future__ import annotations
 
 import math
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 from typing import NamedTuple
 
@@ -31,7 +31,8 @@ import yaml
 
 from ..errors import InputError, SubjectFileError
 from ..models import FatigueParams, KneeParams, normalized_stimulation
-from ..models.subject import PARAM_UNITS, Stimulation, Subject
+from ..models.knee import ExpTanhMuscle
+from ..models.subject import PARAM_UNITS, MotorModel, Stimulation, Subject
 from ..settings import Key
 from .atomic import write_atomic
 from .history import keep_previous
@@ -135,15 +136,45 @@ STIMULATION_KEYS = [
         plausible=(_THRESHOLD_PLAUSIBLE_mA[0], _SATURATION_PLAUSIBLE_mA[1]),
         help="highest current this participant may receive, mA"),
 ]
+# Section 5.1's muscle curves (chapter 5's participant, Table 5.1): they replace knee.c0..c4, and
+# without an activation section the model has no activation dynamics (Ta = 0, as section 5.1 assumes).
+EXP_TANH = "exp_tanh"
+MUSCLE_KEYS = [
+    Key("model", "str", required=True, choices=(EXP_TANH,),
+        help="exp_tanh: psi_l = c1 exp(-(phi - c2)^2 / (2 c3)), psi_v = c4 (1 + tanh(c5 phi_dot + 1/c4)) (section 5.1)"),
+    Key("c1", "number", required=True, lo=0.0, lo_open=True,
+        help="peak isometric torque in N m (Table 5.1: 248.7)"),
+    Key("c2", "number", required=True, lo=0.0, hi=3.2, help="anatomical angle of the peak in rad (Table 5.1: 1.382)"),
+    Key("c3", "number", required=True, lo=0.0, lo_open=True,
+        help="width of the torque-length curve in rad^2 (Table 5.1: 0.820)"),
+    Key("c4", "number", required=True, lo=0.0, lo_open=True,
+        help="torque-velocity scale, dimensionless (Table 5.1: 0.587)"),
+    Key("c5", "number", required=True, lo=0.0, lo_open=True,
+        help="torque-velocity slope in s/rad (Table 5.1: 1.105)"),
+]
+# A hybrid participant's knee motor as the controller knows it, and this person's torque limit.
+SUBJECT_MOTOR_KEYS = [
+    Key("torque_constant_Nm_per_A", "number", required=True, lo=0.0, lo_open=True, hi=1000.0,
+        help="knee torque per ampere, gearing included (Table 5.1's K_m = 6), N m/A"),
+    Key("max_current_A", "number", required=True, lo=0.0, lo_open=True, hi=100.0,
+        help="highest motor current a controller may ask for, A"),
+    Key("max_torque_Nm", "number", required=True, lo=0.0, lo_open=True, hi=300.0,
+        help="highest knee torque this participant may receive from the motor, N m (either way)"),
+]
 # The model's sections, in file order: what the plausibility check and plausible_ranges() cover.
 MODEL_SECTIONS = {"knee": KNEE_KEYS, "activation": ACTIVATION_KEYS, "stimulation": STIMULATION_KEYS,
-                  "fatigue": FATIGUE_KEYS}
+                  "fatigue": FATIGUE_KEYS, "muscle": MUSCLE_KEYS, "motor": SUBJECT_MOTOR_KEYS}
+_CHAPTER2_MUSCLE = ("c0", "c1", "c2", "c3", "c4")     # knee entries section 5.1's muscle replaces
 TOP_KEYS = [
     Key("id", "str", required=True, help="subject identifier"),
     Key("description", "str", default=""),
     Key("source", "str", default="", help="where the values come from"),
     Key("knee", "mapping"), Key("activation", "mapping"), Key("stimulation", "mapping"),
-    Key("fatigue", "mapping"), Key("identification", "mapping"),
+    Key("fatigue", "mapping"),
+    Key("muscle", "mapping", help="section 5.1's muscle curves (model: exp_tanh, c1..c5), in place of knee.c0..c4"),
+    Key("motor", "mapping", help="the knee motor of a hybrid rig as this participant's controllers know it "
+                                 "(torque_constant_Nm_per_A, max_current_A, max_torque_Nm)"),
+    Key("identification", "mapping"),
     Key("control", "mapping", help="controller settings tuned for this participant, per controller "
                                    "(e.g. {pd: {kp: 1.9, kd: 0.5}}); checked by fesrun trial"),
 ]
@@ -224,11 +255,27 @@ def _subject_from_document(doc: Document, require_model: bool) -> Subject:
     top = check_mapping(doc, (), doc.data, TOP_KEYS)
     given = {section: top[section] for section in MODEL_SECTIONS if top[section] is not None}
     given.setdefault("stimulation", {})          # its pulse train has defaults; max_mA is required
-    checked = {section: check_mapping(doc, (section,), value, MODEL_SECTIONS[section])
+    exp_tanh = "muscle" in given
+    sections = dict(MODEL_SECTIONS)
+    if exp_tanh:                                 # section 5.1's curves replace chapter 2's
+        sections["knee"] = [replace(k, required=False) if k.name in _CHAPTER2_MUSCLE else k for k in KNEE_KEYS]
+        for name in _CHAPTER2_MUSCLE:
+            if name in (given.get("knee") or {}):
+                doc.fail(("knee", name), f"knee.{name}: the muscle section (section 5.1's curves) replaces knee.c0..c4; "
+                                         f"give one muscle model")
+    checked = {section: check_mapping(doc, (section,), value, sections[section])
                for section, value in given.items()}
     warnings = [w for section in checked for w in _implausible(doc, section, given[section], checked[section])]
-    knee = KneeParams(**checked["knee"]) if "knee" in checked else None
-    act = checked["activation"]["Ta"] if "activation" in checked else None
+    knee = None
+    if "knee" in checked:
+        values = dict(checked["knee"])
+        if exp_tanh:
+            m = checked["muscle"]
+            values.update({name: math.nan for name in _CHAPTER2_MUSCLE[:4]}, c4=None,
+                          exp_tanh=ExpTanhMuscle(m["c1"], m["c2"], m["c3"], m["c4"], m["c5"]))
+        knee = KneeParams(**values)
+    act = checked["activation"]["Ta"] if "activation" in checked else 0.0 if exp_tanh else None
+    motor = MotorModel(**checked["motor"]) if "motor" in checked else None
     fat = FatigueParams(**checked["fatigue"]) if "fatigue" in checked else None
     stim = Stimulation(**checked["stimulation"])
     if stim.threshold_mA is not None and stim.saturation_mA is not None and stim.saturation_mA <= stim.threshold_mA:
@@ -250,7 +297,7 @@ def _subject_from_document(doc: Document, require_model: bool) -> Subject:
         check_id(top["id"])
     except InputError as exc:
         doc.fail(("id",), f"id: {exc}")
-    subject = Subject(id=top["id"], knee=knee, Ta=act, stimulation=stim, fatigue=fat,
+    subject = Subject(id=top["id"], knee=knee, Ta=act, stimulation=stim, fatigue=fat, motor=motor,
                       description=top["description"], source=top["source"],
                       identification=top["identification"] or {}, control=top["control"] or {},
                       warnings=tuple(text for _, text in sorted(warnings, key=lambda w: w[0])))
@@ -294,15 +341,21 @@ def subject_to_dict(subject: Subject) -> dict:
         out["description"] = subject.description
     if subject.source:
         out["source"] = subject.source
+    exp_tanh = subject.knee is not None and subject.knee.exp_tanh is not None
     if subject.knee is not None:
-        out["knee"] = {k: _sig(v) for k, v in asdict(subject.knee).items() if v is not None}
-    if subject.Ta is not None:
+        out["knee"] = {k: _sig(v) for k, v in asdict(subject.knee).items()
+                       if v is not None and k != "exp_tanh" and not (exp_tanh and k in _CHAPTER2_MUSCLE)}
+    if exp_tanh:
+        out["muscle"] = {"model": EXP_TANH, **{k: _sig(v) for k, v in asdict(subject.knee.exp_tanh).items()}}
+    if subject.Ta is not None and not (exp_tanh and subject.Ta == 0.0):
         out["activation"] = {"Ta": _sig(subject.Ta)}
     # (the person's limit as they gave it: rounding could raise it, 69.99999999 -> 70)
     out["stimulation"] = {k: float(v) if k == "max_mA" else _sig(v)
                           for k, v in asdict(subject.stimulation).items() if v is not None}
     if subject.fatigue is not None:
         out["fatigue"] = {k: _sig(v) for k, v in asdict(subject.fatigue).items()}
+    if subject.motor is not None:
+        out["motor"] = {k: float(v) for k, v in asdict(subject.motor).items()}   # (a limit as given, unrounded)
     if subject.control:
         out["control"] = subject.control
     if subject.identification:

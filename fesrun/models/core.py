@@ -16,12 +16,24 @@ Shank equation (ERRATA "Sign of the passive torque"), theta direction, extension
           + \alpha\left(\tau_p(\phi, \dot\phi) + \psi_l(\phi)\psi_v(\dot\phi)\,a\mu + \tau_{ext}\right),
           \qquad \phi = \pi/2 - \theta - \theta_{eq},\ \dot\phi = -\dot\theta
 
-The torque-velocity factor is eq. 2.5 (clipped to ``[0, c4]``) for the plant, or eq. 4.3's
-``1 + c3 phi_dot`` (``linear=True``), the differentiable form the NMPC and its observer predict with.
+Two muscle models share the shank equation (``MUSCLE`` in the vector says which):
+
+* chapter 2's (``MUSCLE`` 0): the torque-length parabola of eq. 2.4; the torque-velocity factor
+  is eq. 2.5 (clipped to ``[0, c4]``) for the plant, or eq. 4.3's ``1 + c3 phi_dot``
+  (``linear=True``), the differentiable form the NMPC and its observer predict with;
+* section 5.1's (``MUSCLE`` 1, :class:`fesrun.models.knee.ExpTanhMuscle`): the exponential
+  torque-length :math:`\psi_l = c_1 e^{-(\phi - c_2)^2/(2 c_3)}` and the torque-velocity
+  :math:`\psi_v = c_4(1 + \tanh(c_5\dot\phi + 1/c_4))`, both positive everywhere and smooth (so
+  ``linear`` changes nothing), in the vector's E1..E5.
+
+``Ta = 0`` means no activation dynamics (section 5.1: "assumes that muscle activation is not
+present"): the activation state *is* the stimulation, set at the start of each interval; eq. 5.7's
+fatigue is then eq. 3.6 driven by the stimulation.
 
 Parameter vector (float64): alpha 1/(kg m^2), beta 1/s^2, theta_eq rad, phi0 rad, d1..d6, c0..c3
 (units as :class:`fesrun.models.knee.KneeParams`), c4 (``inf`` when the file gives none), Ta s,
-T_f s, T_r s, mu_min. Without a fatigue model T_f = T_r = inf and mu_min = 1: the fitness never moves.
+T_f s, T_r s, mu_min, MUSCLE, E1 N m, E2 rad, E3 rad^2, E4, E5 s/rad. Without a fatigue model
+T_f = T_r = inf and mu_min = 1: the fitness never moves.
 """
 
 from __future__ import annotations
@@ -31,8 +43,10 @@ import math
 import numba as nb
 import numpy as np
 
-(ALPHA, BETA, THETA_EQ, PHI0, D1, D2, D3, D4, D5, D6, C0, C1, C2, C3, C4, TA, TF, TR, MU_MIN) = range(19)
-N_LEG = MU_MIN + 1
+(ALPHA, BETA, THETA_EQ, PHI0, D1, D2, D3, D4, D5, D6, C0, C1, C2, C3, C4, TA, TF, TR, MU_MIN,
+ MUSCLE, E1, E2, E3, E4, E5) = range(25)
+N_LEG = E5 + 1
+PARABOLIC, EXP_TANH = 0.0, 1.0          # p[MUSCLE]: chapter 2's muscle curves, or section 5.1's
 HALF_PI = 0.5 * math.pi
 
 
@@ -47,6 +61,11 @@ def leg_vector(knee, Ta: float = math.nan, fatigue=None) -> np.ndarray:
     p[ALPHA:C3 + 1] = (k.alpha, k.beta, k.theta_eq, k.phi0, k.d1, k.d2, k.d3, k.d4, k.d5, k.d6,
                        k.c0, k.c1, k.c2, k.c3)
     p[C4] = math.inf if k.c4 is None else k.c4
+    m = getattr(k, "exp_tanh", None)
+    if m is None:
+        p[MUSCLE], p[E1:E5 + 1] = PARABOLIC, math.nan
+    else:
+        p[MUSCLE], p[E1:E5 + 1] = EXP_TANH, (m.c1, m.c2, m.c3, m.c4, m.c5)
     p[TA] = Ta
     if fatigue is None:
         p[TF], p[TR], p[MU_MIN] = math.inf, math.inf, 1.0
@@ -87,25 +106,36 @@ def passive_stiffness(phi, p):
 
 @nb.njit(cache=True)
 def torque_length(phi, p):
-    r"""Torque-length relationship of eq. 2.4, :math:`c_2\phi^2 + c_1\phi + c_0`, in N m."""
+    r"""Torque-length relationship in N m: eq. 2.4's :math:`c_2\phi^2 + c_1\phi + c_0`, or section 5.1's
+    :math:`c_1 e^{-(\phi - c_2)^2/(2c_3)}`."""
+    if p[MUSCLE] == EXP_TANH:
+        return p[E1] * np.exp(-(phi - p[E2]) ** 2 / (2.0 * p[E3]))
     return (p[C2] * phi + p[C1]) * phi + p[C0]
 
 
 @nb.njit(cache=True)
 def torque_length_slope(phi, p):
-    r""":math:`d\psi_l/d\phi = 2c_2\phi + c_1` in N m/rad."""
+    r""":math:`d\psi_l/d\phi` in N m/rad: :math:`2c_2\phi + c_1`, or :math:`-\psi_l(\phi - c_2)/c_3` (section 5.1)."""
+    if p[MUSCLE] == EXP_TANH:
+        return -torque_length(phi, p) * (phi - p[E2]) / p[E3]
     return 2.0 * p[C2] * phi + p[C1]
 
 
 @nb.njit(cache=True)
 def torque_velocity(phi_dot, p):
-    r"""Torque-velocity factor of eq. 2.5 (ERRATA: of :math:`\dot\phi`), :math:`\min(\max(0, 1 + c_3\dot\phi), c_4)`."""
+    r"""Torque-velocity factor (ERRATA: of :math:`\dot\phi`): eq. 2.5's :math:`\min(\max(0, 1 + c_3\dot\phi), c_4)`,
+    or section 5.1's :math:`c_4(1 + \tanh(c_5\dot\phi + 1/c_4))`."""
+    if p[MUSCLE] == EXP_TANH:
+        return p[E4] * (1.0 + np.tanh(p[E5] * phi_dot + 1.0 / p[E4]))
     return np.minimum(np.maximum(0.0, 1.0 + p[C3] * phi_dot), p[C4])
 
 
 @nb.njit(cache=True)
 def torque_velocity_slope(phi_dot, p):
-    r""":math:`d\psi_v/d\dot\phi` of eq. 2.5 in s/rad: ``c3`` between the kinks, 0 on the clipped branches."""
+    r""":math:`d\psi_v/d\dot\phi` in s/rad: eq. 2.5's ``c3`` between the kinks (0 on the clipped branches), or
+    section 5.1's :math:`c_4 c_5(1 - \tanh^2(c_5\dot\phi + 1/c_4))`."""
+    if p[MUSCLE] == EXP_TANH:
+        return p[E4] * p[E5] * (1.0 - np.tanh(p[E5] * phi_dot + 1.0 / p[E4]) ** 2)
     lin = 1.0 + p[C3] * phi_dot
     return p[C3] * ((lin > 0.0) & (lin < p[C4]))
 
@@ -126,9 +156,12 @@ def active_torque(phi, phi_dot, a, mu, p):
 
 @nb.njit(cache=True, inline="always")
 def _psi_v(phi_dot, p, linear):
-    """Eq. 4.3's ``1 + c3 phi_dot`` if ``linear``, else eq. 2.5; and its slope (0 on the clipped branches)."""
+    """Eq. 4.3's ``1 + c3 phi_dot`` if ``linear``, else eq. 2.5; and its slope (0 on the clipped branches).
+
+    Section 5.1's smooth tanh factor is the same either way.
+    """
     lin = 1.0 + p[C3] * phi_dot
-    if linear:
+    if linear and p[MUSCLE] != EXP_TANH:
         return lin, p[C3] + 0.0 * lin
     return torque_velocity(phi_dot, p), torque_velocity_slope(phi_dot, p)
 
@@ -168,7 +201,10 @@ def shank_accel_partials(theta, theta_dot, a, mu, p, linear):
 
 @nb.njit(cache=True, inline="always")
 def activation_rate(u, a, p):
-    r""":math:`\dot a = (u - a)/T_a` of eq. 2.6, in 1/s."""
+    r""":math:`\dot a = (u - a)/T_a` of eq. 2.6, in 1/s; 0 without activation dynamics (``Ta = 0``:
+    the integrators set ``a = u`` at each interval's start)."""
+    if p[TA] == 0.0:
+        return 0.0 * (u - a)
     return (u - a) / p[TA]
 
 
@@ -189,12 +225,14 @@ def static_activation(phi, mu, tau_d, p):
     r"""Return the activation that holds the shank still at ``phi`` (rad), unclipped (eq. 4.17's ``a_eq``).
 
     At rest the activation enters the shank equation linearly:
-    :math:`a = (m g l_c\cos\phi - \tau_p(\phi, 0) - \tau_d) / (\psi_l(\phi)\,\mu)`. Above 1 the
+    :math:`a = (m g l_c\cos\phi - \tau_p(\phi, 0) - \tau_d) / (\psi_l(\phi)\psi_v(0)\,\mu)`
+    (:math:`\psi_v(0) = 1` for eq. 2.5, 1.136 for Table 5.1's tanh, ERRATA "Chapter 5"). Above 1 the
     muscle (at fitness ``mu``) can't hold the angle; below 0 the relaxed leg rests beyond it;
     ``inf`` where the muscle gives no torque. ``tau_d``: a further torque on the shank in N m,
     extension positive (the NMPC's estimated disturbance).
     """
-    return -(passive_torque(phi, 0.0, p) + gravity_torque(phi, p) + tau_d) / (torque_length(phi, p) * mu)
+    return -(passive_torque(phi, 0.0, p) + gravity_torque(phi, p) + tau_d) / (
+        torque_length(phi, p) * torque_velocity(0.0 * phi, p) * mu)
 
 
 # -- integration: a whole interval per call ---------------------------------------------------------
@@ -212,6 +250,8 @@ def rk4_free(x, u, tau_ext, h, m, p):
     the finite numbers (a leg the parameters make diverge).
     """
     x0, x1, x2, x3 = x[0], x[1], x[2], x[3]
+    if p[TA] == 0.0:
+        x2 = u                      # no activation dynamics (section 5.1): the stimulation acts at once
     h2, h6 = 0.5 * h, h / 6.0
     for _ in range(m):
         k10, k11, k12, k13 = _derivatives(x0, x1, x2, x3, u, tau_ext, p)
@@ -230,6 +270,8 @@ def rk4_free(x, u, tau_ext, h, m, p):
 def rk4_muscle(x, u, h, m, p):
     """Advance activation and fitness (``x[2]``, ``x[3]``) in place by ``m`` RK4 steps of ``h`` s: the shank held."""
     a, mu = x[2], x[3]
+    if p[TA] == 0.0:
+        a = u                       # no activation dynamics (section 5.1)
     h2, h6 = 0.5 * h, h / 6.0
     for _ in range(m):
         ka1, km1 = activation_rate(u, a, p), fatigue_rate(a, mu, p)

@@ -39,6 +39,42 @@ ArrayLike = float | np.ndarray    # a value or an array of values
 
 
 @dataclass(frozen=True)
+class ExpTanhMuscle:
+    r"""Section 5.1's torque-length and torque-velocity relationships (Table 5.1 names), in place of c0..c4.
+
+    .. math:: \psi_l(\phi) = c_1 e^{-(\phi - c_2)^2/(2c_3)},\qquad
+              \psi_v(\dot\phi) = c_4\left[1 + \tanh\left(c_5\dot\phi + 1/c_4\right)\right]
+
+    Both are positive for every angle and rate, so the switched system's input gain of eq. 5.9
+    never vanishes and the feedback linearisation of eq. 5.14 is always defined. With Table 5.1's
+    values :math:`\psi_v(0) = 1.136`, not 1 (ERRATA "Chapter 5").
+
+    Attributes
+    ----------
+    c1 : float
+        Peak isometric torque, N m.
+    c2 : float
+        Anatomical angle of the peak, rad.
+    c3 : float
+        Width of the curve, rad^2.
+    c4 : float
+        Torque-velocity scale (dimensionless).
+    c5 : float
+        Torque-velocity slope, s/rad.
+    """
+
+    c1: float
+    c2: float
+    c3: float
+    c4: float
+    c5: float
+
+    @classmethod
+    def names(cls) -> list[str]:
+        return [f.name for f in fields(cls)]
+
+
+@dataclass(frozen=True)
 class KneeParams:
     r"""Subject-specific knee parameters, Table 2.1 names.
 
@@ -67,6 +103,9 @@ class KneeParams:
     c4 : float or None
         Eccentric plateau of eq. 2.5 (dimensionless). The source's tables don't give it; ``None``
         leaves the linear branch unbounded above (as eq. 4.3 does).
+    exp_tanh : ExpTanhMuscle or None
+        Section 5.1's muscle curves (chapter 5's participant, a subject file's ``muscle`` section);
+        when given, they replace c0..c4 (which are then NaN).
     """
 
     alpha: float
@@ -84,6 +123,7 @@ class KneeParams:
     c2: float
     c3: float
     c4: float | None = None
+    exp_tanh: ExpTanhMuscle | None = None
 
     @cached_property
     def vector(self) -> np.ndarray:
@@ -97,8 +137,8 @@ class KneeParams:
 
     @classmethod
     def names(cls) -> list[str]:
-        """Return the parameter names in file order."""
-        return [f.name for f in fields(cls)]
+        """Return the parameter names in file order (the knee section's; ``exp_tanh`` is a section of its own)."""
+        return [f.name for f in fields(cls) if f.name != "exp_tanh"]
 
 
 def anatomical_angle(theta: ArrayLike, theta_eq: float) -> ArrayLike:

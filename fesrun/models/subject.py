@@ -20,6 +20,7 @@ PARAM_UNITS = {
     "c3": "s/rad", "c4": "", "mgl": "N m", "Ta": "s", "T_f": "s", "T_r": "s", "mu_min": "",
     "threshold_mA": "mA", "saturation_mA": "mA", "threshold_rule_mA": "mA", "saturation_rule_mA": "mA",
     "frequency_Hz": "Hz", "pulse_width_us": "us", "max_mA": "mA",
+    "torque_constant_Nm_per_A": "N m/A", "max_current_A": "A", "max_torque_Nm": "N m",
 }
 
 @dataclass(frozen=True)
@@ -33,6 +34,34 @@ class Stimulation:
     max_mA: float = 80.0
     threshold_rule_mA: float | None = None
     saturation_rule_mA: float | None = None
+
+
+@dataclass(frozen=True)
+class MotorModel:
+    """A subject file's ``motor`` section: what a hybrid controller knows of the knee motor, and this person's limit.
+
+    The rig's description holds the device's own limits; a run takes the lower of each
+    (:func:`fesrun.experiments.common.run_motor_limits`).
+
+    Attributes
+    ----------
+    torque_constant_Nm_per_A : float
+        Knee torque per ampere, gearing included (Table 5.1's K_m), N m/A: chapter 5's motor input
+        is a current (eq. 5.6).
+    max_current_A : float
+        Highest current a controller may ask for, A.
+    max_torque_Nm : float
+        Highest knee torque this participant may receive from the motor, N m (either direction).
+    """
+
+    torque_constant_Nm_per_A: float
+    max_current_A: float
+    max_torque_Nm: float
+
+    @property
+    def torque_limit_Nm(self) -> float:
+        """The torque a controller may ask for: the lower of the torque limit and the current limit's torque."""
+        return min(self.max_torque_Nm, self.max_current_A * self.torque_constant_Nm_per_A)
 
 
 @dataclass(frozen=True)
@@ -53,6 +82,7 @@ class Subject:
     Ta: float | None = None
     stimulation: Stimulation = field(default_factory=Stimulation)
     fatigue: FatigueParams | None = None
+    motor: MotorModel | None = None
     description: str = ""
     source: str = ""
     identification: dict = field(default_factory=dict)

@@ -5,8 +5,58 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 from typing import ClassVar
 
-from ..actuators import QUADRICEPS
+from ..actuators import KNEE_MOTOR, QUADRICEPS
 from ..settings import Key
+
+
+@dataclass(frozen=True)
+class SimMotorConfig:
+    """The simulated rig's knee motor (its ``motor`` section): a current-controlled drive on the knee.
+
+    Attributes
+    ----------
+    torque_constant_Nm_per_A : float
+        Knee torque per ampere, gearing included (Table 5.1's K_m = 6 N m/A), N m/A.
+    max_current_A : float
+        The drive's highest current, A.
+    slew_A_per_s : float
+        Fastest change of the commanded current, A/s.
+    current_time_constant_s : float
+        First-order lag of the drive's current loop, s (0: the current follows its command at once).
+    coulomb_friction_Nm : float
+        Dry friction of the gearbox on the knee, N m (regularised: ``tanh(theta_dot / 0.05 rad/s)``).
+    viscous_friction_Nm_s_per_rad : float
+        Viscous friction of the gearbox, N m s/rad.
+    winding_resistance_ohm : float
+        Winding resistance, ohm, for the motor's electrical energy (an assumed 0.5 ohm by default).
+    """
+
+    torque_constant_Nm_per_A: float = 6.0
+    max_current_A: float = 10.0
+    slew_A_per_s: float = 500.0
+    current_time_constant_s: float = 0.0
+    coulomb_friction_Nm: float = 0.0
+    viscous_friction_Nm_s_per_rad: float = 0.0
+    winding_resistance_ohm: float = 0.5
+
+
+_MOTOR = SimMotorConfig()
+SIM_MOTOR_KEYS = (
+    Key("torque_constant_Nm_per_A", "number", default=_MOTOR.torque_constant_Nm_per_A, lo=0.0, lo_open=True,
+        hi=1000.0, help="knee torque per ampere, gearing included, N m/A (Table 5.1: 6)"),
+    Key("max_current_A", "number", default=_MOTOR.max_current_A, lo=0.0, hi=100.0,
+        help="the drive's highest current, A"),
+    Key("slew_A_per_s", "number", default=_MOTOR.slew_A_per_s, lo=0.001, hi=1e6,
+        help="fastest change of the current, A/s"),
+    Key("current_time_constant_s", "number", default=_MOTOR.current_time_constant_s, lo=0.0, hi=1.0,
+        help="lag of the drive's current loop, s (0: ideal)"),
+    Key("coulomb_friction_Nm", "number", default=_MOTOR.coulomb_friction_Nm, lo=0.0, hi=50.0,
+        help="dry friction of the gearbox on the knee, N m"),
+    Key("viscous_friction_Nm_s_per_rad", "number", default=_MOTOR.viscous_friction_Nm_s_per_rad, lo=0.0, hi=50.0,
+        help="viscous friction of the gearbox, N m s/rad"),
+    Key("winding_resistance_ohm", "number", default=_MOTOR.winding_resistance_ohm, lo=0.0, hi=1000.0,
+        help="winding resistance for the motor's electrical energy, ohm (default: an assumption)"),
+)
 
 
 @dataclass(frozen=True)
@@ -35,6 +85,8 @@ class SimRigConfig:
         Stimulator channel wired to the quadriceps electrodes.
     channels : int
         Number of stimulator channels.
+    motor : SimMotorConfig
+        The knee motor (every simulated rig has one; only hybrid controllers drive it).
     """
 
     counts_per_rev: int = 4096
@@ -47,12 +99,13 @@ class SimRigConfig:
     fixture_speed_deg_s: float = 90.0
     quadriceps_channel: int = 1
     channels: int = 8
+    motor: SimMotorConfig = SimMotorConfig()
     kind: ClassVar[str] = "sim"
 
     @property
     def actuators(self) -> dict:
-        """The actuators it offers: the quadriceps, on its stimulator channel."""
-        return {QUADRICEPS.name: self.quadriceps_channel}
+        """The actuators it offers: the quadriceps, on its stimulator channel, and the knee motor."""
+        return {QUADRICEPS.name: self.quadriceps_channel, KNEE_MOTOR.name: None}
 
     def as_dict(self) -> dict:
         """The description as the session file records it."""
@@ -121,6 +174,9 @@ SIM_RIG_KEYS = (
         help="channel of the quadriceps electrodes",
     ),
     Key("channels", "int", default=_DEFAULT.channels, lo=1, hi=8, help="stimulator channels"),
+    Key("motor", "mapping", default=None,
+        help="the knee motor: torque_constant_Nm_per_A, max_current_A, slew_A_per_s, current_time_constant_s, "
+             "coulomb_friction_Nm, viscous_friction_Nm_s_per_rad, winding_resistance_ohm (defaults otherwise)"),
 )
 
 
@@ -129,4 +185,6 @@ def make_sim_description(doc, values: dict) -> SimRigConfig:
     if values["quadriceps_channel"] > values["channels"]:
         doc.fail(("quadriceps_channel",),
                  f"quadriceps_channel = {values['quadriceps_channel']} is above channels = {values['channels']}")
-    return SimRigConfig(**values)
+    from ..io.yamlio import check_mapping
+    motor = SimMotorConfig(**check_mapping(doc, ("motor",), values["motor"] or {}, list(SIM_MOTOR_KEYS)))
+    return SimRigConfig(**{**values, "motor": motor})

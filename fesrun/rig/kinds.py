@@ -9,7 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Callable, Protocol
 
-from ..models.subject import Subject
+from ..models.subject import MotorModel, Subject
 from ..settings import Key
 from .interfaces import Rig
 from .safety import StimulationLimits
@@ -58,12 +58,17 @@ class RigInputs:
         Pace the run at wall-clock speed (a real rig always is).
     plant : Subject or None
         The virtual participant a simulated rig simulates; None for a rig with a person.
+    person_motor : MotorModel or None
+        The participant's motor limits (their subject file's ``motor`` section): a rig's knee
+        motor runs within the lower of these and its own (:meth:`fesrun.rig.motor.MotorLimits.for_person`);
+        None: the motor gets no current.
     """
 
     limits: StimulationLimits
     seed: int
     realtime: bool
     plant: Subject | None = None
+    person_motor: MotorModel | None = None
 
 
 @dataclass(frozen=True)

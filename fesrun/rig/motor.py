@@ -48,15 +48,33 @@ class MotorLimits:
         Highest current magnitude, A.
     slew_A_per_s : float
         Fastest change of the current, A/s.
+    winding_resistance_ohm : float
+        The motor's winding resistance, ohm, for its electrical energy (NaN: not known).
     """
 
     torque_constant_Nm_per_A: float
     max_current_A: float
     slew_A_per_s: float
+    winding_resistance_ohm: float = math.nan
 
     @property
     def max_torque_Nm(self) -> float:
         return self.max_current_A * self.torque_constant_Nm_per_A
+
+    def for_person(self, person) -> "MotorLimits":
+        """Return the limits of a run with a participant: the device's, lowered to the person's.
+
+        ``person`` is the subject file's motor section (:class:`fesrun.models.subject.MotorModel`):
+        its current limit and its torque limit (through *this* device's torque constant) each
+        lower the ceiling; nothing raises it. Without one (``None``) the motor may not move at
+        all: a person's file that says nothing of a motor gives it no current.
+        """
+        if person is None:
+            ceiling = 0.0
+        else:
+            ceiling = min(self.max_current_A, person.max_current_A,
+                          person.max_torque_Nm / self.torque_constant_Nm_per_A)
+        return MotorLimits(self.torque_constant_Nm_per_A, ceiling, self.slew_A_per_s, self.winding_resistance_ohm)
 
 
 class SafeMotor:
@@ -71,6 +89,7 @@ class SafeMotor:
         self.last_clamp: str | None = None
         self.clamp_counts = {self.CEILING: 0, self.SLEW: 0}
         self._last: tuple[float, float] | None = None     # (time s, current A) of the last command
+        self.current_A = 0.0                    # the current the drive applies since the last command, A
 
     def clamp(self, torque_Nm: float) -> tuple[float, str | None]:
         """Return the current in A the limits allow for a torque command, and why it changed (or None)."""
@@ -103,6 +122,7 @@ class SafeMotor:
                 self.clamp_counts[reason] += 1
             applied_mA = self.drive.set_current_mA(int(round(current * 1e3)))
             self._last = (self.clock.now(), applied_mA / 1e3)
+            self.current_A = applied_mA / 1e3
             return applied_mA / 1e3 * self.limits.torque_constant_Nm_per_A
         except BaseException:
             self.stop()
@@ -110,4 +130,5 @@ class SafeMotor:
 
     def stop(self) -> None:
         self._last = None
+        self.current_A = 0.0
         self.drive.stop()

@@ -159,7 +159,7 @@ def open_serial_rig(description: SerialRigConfig, inputs: RigInputs) -> SerialRi
             sensors.close()
             device.close()
             raise
-        actuators[KNEE_MOTOR.name] = SafeMotor(sensors, description.motor, clock)
+        actuators[KNEE_MOTOR.name] = SafeMotor(sensors, description.motor.for_person(inputs.person_motor), clock)
     limited = AngleLimitedSensors(sensors, calibration, description.knee_limits_deg)
     try:
         experimenter = make_experimenter(description.experimenter_port)

@@ -24,6 +24,8 @@ Nested sections are checked key by key with ``file:line`` errors like every othe
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import asdict, dataclass
 from typing import ClassVar
 
@@ -58,6 +60,8 @@ MOTOR_KEYS = (
     Key("max_current_A", "number", required=True, lo=0.0, lo_open=True, hi=32.767,
         help="the drive's highest current magnitude, A (the board's command is signed 16-bit mA)"),
     Key("slew_A_per_s", "number", default=100.0, lo=0.001, hi=1e6, help="fastest change of the current, A/s"),
+    Key("winding_resistance_ohm", "number", default=None, lo=0.0, hi=1000.0,
+        help="the motor's winding resistance, ohm (from its data sheet): the trial's motor energy"),
 )
 EXPERIMENTER_KEYS = (
     Key("port", "str", required=True, help="the scripted experimenter's port (an emulated lab's)"),
@@ -128,7 +132,9 @@ def make_serial_description(doc, values: dict) -> SerialRigConfig:
     motor = values["motor"]
     if motor is not None:
         motor = check_mapping(doc, ("motor",), motor, list(MOTOR_KEYS))
-        motor = MotorLimits(motor["torque_constant_Nm_per_A"], motor["max_current_A"], motor["slew_A_per_s"])
+        resistance = motor["winding_resistance_ohm"]
+        motor = MotorLimits(motor["torque_constant_Nm_per_A"], motor["max_current_A"], motor["slew_A_per_s"],
+                            math.nan if resistance is None else resistance)
     experimenter = values["experimenter"]
     if experimenter is not None:
         experimenter = check_mapping(doc, ("experimenter",), experimenter, list(EXPERIMENTER_KEYS))["port"]

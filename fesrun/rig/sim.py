@@ -18,10 +18,12 @@ from dataclasses import replace
 from ..errors import DeviceError
 from ..models import LegParams, core, normalized_stimulation, shank_angle
 from ..models.knee import anatomical_angle, load_cell_torque, rest_angle, with_added_mass
-from ..models.subject import Subject
+from ..models.subject import MotorModel, Subject
+from ..actuators import KNEE_MOTOR
 from .config import SIM_RIG_KEYS, SimRigConfig, make_sim_description
 from .interfaces import Calibration, Reading, Rig, StimulationChannel
 from .kinds import RigInputs, RigKind
+from .motor import MotorLimits, SafeMotor
 from .safety import SafeStimulator, StimulationLimits
 
 
@@ -51,6 +53,10 @@ class SimPlant:
         self.u = 0.0                 # eq. 2.7 of current_mA
         self.locked = False
         self.tau_ext_Nm = 0.0        # external torque on the free shank (a tap on the arm), extension positive
+        # the knee motor (rig.config.SimMotorConfig; set by make_sim_rig): commanded and actual current, A
+        self.motor = None
+        self.motor_command_A = 0.0
+        self.motor_current_A = 0.0
         self.added_mass_kg = 0.0
         self._move = None            # (t0, phi0, phi1, duration) of the arm's current move
         self._arm_state = (0.0, 0.0, 0.0)
@@ -72,11 +78,12 @@ class SimPlant:
         return anatomical_angle(float(self._x[0]), self.knee.theta_eq)
 
     def cell_torque_Nm(self) -> float:
-        """Return the torque the shank exerts on the locked arm (0 when the arm is free)."""
+        """Return the torque the shank (and the knee motor on it) exerts on the locked arm (0 when the arm is free)."""
         if not self.locked:
             return 0.0
         phi, phi_dot, phi_ddot = self._arm_state
-        return load_cell_torque(phi, phi_dot, float(self._x[2]), float(self._x[3]), self.knee, phi_ddot)
+        motor = self.motor.torque_constant_Nm_per_A * self.motor_current_A if self.motor is not None else 0.0
+        return load_cell_torque(phi, phi_dot, float(self._x[2]), float(self._x[3]), self.knee, phi_ddot) + motor
 
     def rest_angle(self) -> float:
         """Return the anatomical angle in rad where the relaxed, free shank comes to rest."""
@@ -94,6 +101,16 @@ class SimPlant:
         self.added_mass_kg = mass_kg
         moving = with_added_mass(self.subject.knee, mass_kg, lever_m)
         self.params = replace(self.params, knee=moving)
+
+    def set_motor_current(self, current_A: float) -> None:
+        """Command the knee motor's current in A from now on (the drive's current loop follows it)."""
+        self.motor_command_A = float(current_A)
+        if self.motor is None or self.motor.current_time_constant_s == 0.0:
+            self.motor_current_A = self.motor_command_A
+
+    def stop_motor(self) -> None:
+        """Disable the motor's drive: no current, at once."""
+        self.motor_command_A = self.motor_current_A = 0.0
 
     def set_current(self, current_mA: float) -> None:
         """Apply a quadriceps current in mA from now on (eq. 2.7 maps it to ``u``)."""
@@ -152,10 +169,42 @@ class SimPlant:
             self.t = t_s
             self._apply_arm(t_s)
         else:
-            if not core.rk4_free(self._x, self.u, self.tau_ext_Nm, h, m, self.params.vector):
+            if not self._advance_free(h, m):
                 raise DeviceError(f"the simulated leg diverged at t = {self.t:.3f} s: the plant's parameters "
                                   f"don't give a stable leg here")
             self.t = t_s
+
+    def _advance_free(self, h: float, m: int) -> bool:
+        """Integrate the free shank ``m`` RK4 steps of ``h`` s with the stimulation, taps and motor held.
+
+        An ideal, frictionless motor adds a constant torque: one compiled call. Otherwise each step
+        holds the motor's current at its value in the step's middle (the first-order current
+        loop solved exactly) and the gearbox friction at the step's start velocity (Coulomb
+        regularised by ``tanh(theta_dot / 0.05 rad/s)``): explicit in the friction, which is why
+        the steps stay at ``substep_s`` or less.
+        """
+        motor = self.motor
+        if motor is None:
+            return core.rk4_free(self._x, self.u, self.tau_ext_Nm, h, m, self.params.vector)
+        kt, lag = motor.torque_constant_Nm_per_A, motor.current_time_constant_s
+        friction = motor.coulomb_friction_Nm != 0.0 or motor.viscous_friction_Nm_s_per_rad != 0.0
+        if lag == 0.0 and not friction:
+            return core.rk4_free(self._x, self.u, self.tau_ext_Nm + kt * self.motor_current_A, h, m,
+                                 self.params.vector)
+        command = self.motor_command_A
+        for _ in range(m):
+            current = self.motor_current_A
+            if lag > 0.0:
+                mid = command + (current - command) * math.exp(-0.5 * h / lag)
+                self.motor_current_A = command + (current - command) * math.exp(-h / lag)
+            else:
+                mid = current
+            velocity = float(self._x[1])
+            tau_f = -(motor.coulomb_friction_Nm * math.tanh(velocity / 0.05)
+                      + motor.viscous_friction_Nm_s_per_rad * velocity)
+            if not core.rk4_free(self._x, self.u, self.tau_ext_Nm + kt * mid + tau_f, h, 1, self.params.vector):
+                return False
+        return True
 
 
 class SimStimulator:
@@ -187,6 +236,22 @@ class SimStimulator:
         self.stop_calls += 1
         self.running = False
         self.plant.set_current(0.0)
+
+
+class SimMotorDrive:
+    """The simulated knee motor's drive: takes a current command in mA (the safety layer's :class:`SafeMotor`)."""
+
+    def __init__(self, plant: SimPlant):
+        self.plant = plant
+        self.stop_calls = 0
+
+    def set_current_mA(self, current_mA: int) -> int:
+        self.plant.set_motor_current(current_mA / 1e3)
+        return current_mA
+
+    def stop(self) -> None:
+        self.stop_calls += 1
+        self.plant.stop_motor()
 
 
 class SimSensors:
@@ -291,7 +356,7 @@ class SimClock:
 
 
 def make_sim_rig(plant_subject: Subject, config: SimRigConfig, limits: StimulationLimits,
-                 seed: int, realtime: bool = False) -> Rig:
+                 seed: int, realtime: bool = False, person_motor: MotorModel | None = None) -> Rig:
     """Build a simulated rig around a virtual participant.
 
     Parameters
@@ -306,6 +371,9 @@ def make_sim_rig(plant_subject: Subject, config: SimRigConfig, limits: Stimulati
         Seed of the sensor noise; the same seed gives the same run.
     realtime : bool
         Pace simulated time at wall-clock speed.
+    person_motor : MotorModel, optional
+        The participant's motor limits (their subject file's ``motor``); without them the knee
+        motor gets no current.
     """
     # The rig's own ceiling and slew limit hold whatever the caller asked for.
     limits = StimulationLimits(max_mA=min(limits.max_mA, config.ceiling_mA),
@@ -315,10 +383,16 @@ def make_sim_rig(plant_subject: Subject, config: SimRigConfig, limits: Stimulati
     clock = SimClock(plant, realtime)
     device = SimStimulator(plant, config.quadriceps_channel, config.current_resolution_mA, config.channels)
     stimulator = SafeStimulator(device, limits, clock)
+    plant.motor = m = config.motor
+    motor_limits = MotorLimits(m.torque_constant_Nm_per_A, m.max_current_A, m.slew_A_per_s,
+                               m.winding_resistance_ohm).for_person(person_motor)
+    actuators = {name: StimulationChannel(name, stimulator, channel) for name, channel in config.actuators.items()
+                 if name != KNEE_MOTOR.name}
+    actuators[KNEE_MOTOR.name] = SafeMotor(SimMotorDrive(plant), motor_limits, clock)
     rig = Rig(stimulator=stimulator,
               sensors=SimSensors(plant, calibration, config.load_cell_noise_N, np.random.default_rng(seed)),
               fixture=SimFixture(plant, calibration.lever_m), clock=clock, calibration=calibration,
-              actuators={name: StimulationChannel(name, stimulator, channel) for name, channel in config.actuators.items()},
+              actuators=actuators,
               disturbance=SimDisturbance(plant),
               description={**config.as_dict(), "plant": plant_subject.id, "seed": seed, "realtime": realtime})
     rig.plant = plant   # for tests and benchmarks only; the runner never looks
@@ -329,7 +403,7 @@ def open_sim_rig(description: SimRigConfig, inputs: RigInputs) -> Rig:
     """Build the simulated rig of a description around the run's virtual participant (``inputs.plant``)."""
     if inputs.plant is None:
         raise DeviceError("a simulated rig needs the virtual participant it simulates (a plant file)")
-    return make_sim_rig(inputs.plant, description, inputs.limits, inputs.seed, inputs.realtime)
+    return make_sim_rig(inputs.plant, description, inputs.limits, inputs.seed, inputs.realtime, inputs.person_motor)
 
 
 KIND = RigKind(name="sim", summary="the simulated rig: a virtual participant on a virtual leg-extension machine",

@@ -34,3 +34,9 @@ fatigue:
   T_f: 2.9
   T_r: 30.0
   mu_min: 0.0
+# The knee motor of chapter 6 (the source gives no motor for it; Table 5.1's K_m = 6 N m/A for the
+# same participant). The current and torque limits are assumptions.
+motor:
+  torque_constant_Nm_per_A: 6.0
+  max_current_A: 8.0
+  max_torque_Nm: 40.0

@@ -12,6 +12,7 @@ from fesrun.io.rigs import load_rig_description
 from fesrun.io.subjects import find_virtual_subject, load_subject
 from fesrun.rig.emulated_lab import EmulatedLab, LabSettings
 from fesrun.rig.kinds import RigInputs
+from fesrun.models.subject import MotorModel
 from fesrun.rig.motor import MotorLimits, SafeMotor
 from fesrun.rig.safety import StimulationLimits
 from fesrun.rig.serial import open_serial_rig
@@ -67,11 +68,25 @@ def hybrid_lab():
         yield lab
 
 
-def open_rig(lab, tmp_path):
+PERSON = MotorModel(torque_constant_Nm_per_A=KT, max_current_A=20.0, max_torque_Nm=100.0)   # above the rig's
+
+
+def open_rig(lab, tmp_path, person=PERSON):
     path = tmp_path / "rig.yaml"
     path.write_text(lab.rig_file())
     return open_serial_rig(load_rig_description(path),
-                           RigInputs(StimulationLimits(max_mA=60.0, slew_mA_per_s=2000.0), seed=1, realtime=True))
+                           RigInputs(StimulationLimits(max_mA=60.0, slew_mA_per_s=2000.0), seed=1, realtime=True,
+                                     person_motor=person))
+
+
+@pytest.mark.parametrize("person, ceiling_A", [(None, 0.0), (MotorModel(KT, 20.0, 5.0), 2.5),
+                                               (MotorModel(KT, 3.0, 100.0), 3.0)])
+def test_the_persons_motor_limits_lower_the_rigs_and_none_gives_no_current(hybrid_lab, tmp_path, person, ceiling_A):
+    rig = open_rig(hybrid_lab, tmp_path, person)
+    try:
+        assert rig.actuators[KNEE_MOTOR.name].limits.max_current_A == pytest.approx(ceiling_A)
+    finally:
+        rig.close()
 
 
 def test_the_knee_motor_drives_the_emulated_knee_through_the_board_within_its_limits(hybrid_lab, tmp_path):
