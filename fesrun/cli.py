@@ -349,11 +349,10 @@ def _trial(controller: str, subject: str, protocol: Path | None, plant: Path | N
     import json
     from .display import trial_table
     from .protocol.plans import summarize
-    from .protocol.schema import builtin_protocol
-    from .experiments.trial import DEFAULT_PROTOCOL, json_summary, prepare_trial, run_trial
+    from .experiments.trial import json_summary, prepare_trial, run_trial
     out = err_console if json_out else console
-    prepared = prepare_trial(controller, subject, protocol or builtin_protocol(DEFAULT_PROTOCOL), plant, seed,
-                             subjects, results, rig, _parse_sets(set_), leg)
+    prepared = prepare_trial(controller, subject, protocol, plant, seed, subjects, results, rig, _parse_sets(set_),
+                             leg)
     _print_subject_warnings(prepared.subject, prepared.plant, out=out)
     summary = summarize(prepared.protocol)
     out.print(escape(f"trial {controller} on {subject} ({prepared.subject_path}) with protocol "
@@ -406,9 +405,8 @@ def controller_show(
     console.print(table)
     lin = info.get("linearization")
     if lin:
-        eq = lin["equilibrium"]
-        console.print(escape(f"set point {at_deg:g} deg: equilibrium activation {eq['activation']:.4g}, input "
-                             f"u_eq {eq['u']:.4g} (required {eq['required']:.4g}), current {eq['current_mA']:.4g} mA"))
+        eq = ", ".join(f"{key} {value:.4g}" for key, value in lin["equilibrium"].items())
+        console.print(escape(f"set point {at_deg:g} deg: equilibrium {eq}"))
         console.print("x_des (" + ", ".join(lin["state_names"]) + ") = " + escape(str([round(v, 5) for v in lin["x_des"]])))
         for name in ("A", "B", "Q", "R", "P"):
             console.print(f"[bold]{name}[/] =")

@@ -104,6 +104,11 @@ ESTIMATE_UNITS = {
     "iterations": "",
     "cost": "",
     "u_des": "",
+    "motor_des_Nm": "N m",
+    "mode": "",
+    "sliding_s": "rad/s",
+    "sta_integral": "rad/s^2",
+    "torque_Nm": "N m",
 }
 
 

@@ -77,7 +77,8 @@ class MuscleEstimator:
         self.dt_s = dt_s
         self.Ta = Ta
         self.fatigue = fatigue
-        self._decay = math.exp(-dt_s / Ta)
+        # Ta = 0: no activation dynamics (section 5.1), the activation is the stimulation at once
+        self._decay = math.exp(-dt_s / Ta) if Ta > 0.0 else 0.0
         self._mean_frac = (Ta / dt_s) * (1.0 - self._decay)
         self.activation = 0.0
         self.fitness = 1.0

@@ -54,10 +54,14 @@ class DisturbanceObserver:
         Sample interval in s.
     bandwidth_rad_s : float
         Observer bandwidth: higher follows faster, lower smooths the encoder's quantisation more.
+    instant_activation : bool
+        The muscle has no activation dynamics (section 5.1): the activation given at each update
+        held over the whole past interval, instead of moving from the last one to it.
     """
 
-    def __init__(self, knee: KneeParams, dt_s: float, bandwidth_rad_s: float = 10.0):
+    def __init__(self, knee: KneeParams, dt_s: float, bandwidth_rad_s: float = 10.0, instant_activation: bool = False):
         self.knee = knee
+        self.instant_activation = instant_activation
         self.dt_s = dt_s
         self.bandwidth_rad_s = bandwidth_rad_s
         self.gains = observer_gains(dt_s, knee.alpha, bandwidth_rad_s)
@@ -67,6 +71,7 @@ class DisturbanceObserver:
         self.disturbance_Nm = 0.0
         self._a = 0.0
         self._mu = 1.0
+        self._known_Nm = 0.0        # a torque the controller knows it applied (a motor's) over the interval
 
     def reset(self, theta_rad: float, activation: float = 0.0, fitness: float = 1.0) -> None:
         """Start at rest at ``theta_rad`` with no disturbance."""
@@ -75,12 +80,20 @@ class DisturbanceObserver:
 
     def _accel(self, theta: float, theta_dot: float, a: float, mu: float) -> float:
         """The model's acceleration (eq. 4.6, eq. 4.3's torque-velocity) with the estimated disturbance."""
-        return core.shank_accel(theta, theta_dot, a, mu, self.disturbance_Nm, self._p, True)
+        return core.shank_accel(theta, theta_dot, a, mu, self.disturbance_Nm + self._known_Nm, self._p, True)
 
-    def update(self, theta_rad: float, activation: float, fitness: float) -> tuple[float, float]:
-        """Predict over the last interval (Heun), correct with the measured angle; return (velocity, tau_d)."""
+    def update(self, theta_rad: float, activation: float, fitness: float,
+               known_torque_Nm: float = 0.0) -> tuple[float, float]:
+        """Predict over the last interval (Heun), correct with the measured angle; return (velocity, tau_d).
+
+        ``known_torque_Nm``: a torque on the shank the controller knows it applied over the last
+        interval (a knee motor's, extension positive); it is part of the prediction, not of ``tau_d``.
+        """
+        self._known_Nm = known_torque_Nm if math.isfinite(known_torque_Nm) else 0.0
         h = self.dt_s
         a0, a1 = self._a, activation          # activation at the start and end of the interval
+        if self.instant_activation:
+            a0 = activation                   # (held over the interval: it is the stimulation that was applied)
         th, thd = self.theta, self.velocity
         acc0 = self._accel(th, thd, a0, self._mu)
         th_p, thd_p = th + h * thd, thd + h * acc0

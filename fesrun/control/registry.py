@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from importlib import import_module
 from typing import Callable
 
-from ..actuators import QUADRICEPS
+from ..actuators import KNEE_MOTOR, QUADRICEPS
 from ..settings import Key
 
 
@@ -35,6 +35,8 @@ class ControllerSpec:
     actuators : tuple of str
         The actuators it drives (:mod:`fesrun.actuators`): a trial on a rig without one of them is
         refused before anything starts.
+    default_protocol : str
+        The built-in protocol ``fesrun trial`` runs without ``--protocol``.
     """
 
     name: str
@@ -42,6 +44,7 @@ class ControllerSpec:
     source: str
     module: str
     actuators: tuple = (QUADRICEPS.name,)
+    default_protocol: str = "regulation-40"
 
     def _module(self):
         return import_module(f"fesrun.control.{self.module}")
@@ -69,4 +72,11 @@ CONTROLLERS: dict[str, ControllerSpec] = {
                          "fatigue_comp"),
     "nmpc": ControllerSpec("nmpc", "gradient-projection nonlinear model predictive control", "chapter 4",
                            "nmpc"),
+    "switching": ControllerSpec("switching", "FES <-> motor switching on the estimated fatigue: feedback "
+                                "linearisation + variable-gain super-twisting", "chapter 5, eq. 5.14-5.19",
+                                "switching", actuators=(QUADRICEPS.name, KNEE_MOTOR.name),
+                                default_protocol="switching-sinusoid"),
+    "dca": ControllerSpec("dca", "dynamic control allocation of FES and motor by gradient-projection NMPC",
+                          "chapter 6, eq. 6.7-6.13", "dca", actuators=(KNEE_MOTOR.name, QUADRICEPS.name),
+                          default_protocol="dca-regulation"),
 }

@@ -119,6 +119,28 @@ class ControlLink:
         return cols
 
 
+    def attrs(self) -> dict:
+        """Return what the step's metrics need of the actuators, for the step's attributes.
+
+        The quadriceps' pulse train (``pulse_frequency_Hz``, ``pulse_width_us``: its charge) and per
+        motor ``<name>_torque_constant_Nm_per_A`` and ``<name>_winding_resistance_ohm`` (its current
+        and electrical energy from the recorded torque), from the rig's devices.
+        """
+        out: dict = {}
+        for link in self.actuators:
+            channel = link.actuator
+            if isinstance(link, StimulationLink):
+                out["pulse_frequency_Hz"] = float(getattr(channel, "frequency_Hz", math.nan))
+                out["pulse_width_us"] = float(getattr(channel, "pulse_width_us", math.nan))
+            else:
+                limits = getattr(channel, "limits", None)
+                if limits is not None:
+                    out[f"{link.name}_torque_constant_Nm_per_A"] = float(limits.torque_constant_Nm_per_A)
+                    out[f"{link.name}_winding_resistance_ohm"] = float(limits.winding_resistance_ohm)
+                    out[f"{link.name}_max_current_A"] = float(limits.max_current_A)
+        return out
+
+
 def actuator_columns(link: StimulationLink | TorqueLink) -> tuple[str, str, str]:
     """Return the record columns of an actuator other than the quadriceps: its command, applied value, clamp."""
     tag = link.actuator.unit.replace(" ", "")

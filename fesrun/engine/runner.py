@@ -81,6 +81,8 @@ class Runner:
                  "sample_rate_Hz": 1.0 / self.dt_s}
         if plan.closed_loop and link is None:
             raise ValueError(f"step {step.name} is closed-loop: run_step needs the controller link")
+        if plan.closed_loop:
+            attrs.update(link.attrs())
         extra = link.columns() if plan.closed_loop else {}
         record = StepRecord(group=step.group, attrs=attrs, capacity=plan.n, extra=extra)
         self.store.begin_step(record, self.rig.calibration)

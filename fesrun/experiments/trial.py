@@ -182,7 +182,7 @@ def _prepare_locked(spec, controller: str, subject_id: str, protocol_path, plant
     subject, subject_path = _subject_file(subject_id, subjects_dir)
     rig = prepare_rig(rig_path, subject_id, plant_path, subjects_dir)
     check_actuators(controller, spec.actuators, rig.description, rig_path)
-    protocol = load_protocol(protocol_path or builtin_protocol(DEFAULT_PROTOCOL), known={"recruitment", "model"},
+    protocol = load_protocol(protocol_path or builtin_protocol(spec.default_protocol), known={"recruitment", "model"},
                              purpose="trial")
     settings, source = controller_settings(controller, subject, subject_path, protocol, overrides)
     stim = protocol.stimulation
@@ -313,8 +313,8 @@ def describe_controller(controller: str, subject_id: str, at_deg: float = 40.0, 
     """
     check_id(subject_id)
     subject, subject_path = _subject_file(subject_id, Path(subjects_dir))
-    protocol = load_protocol(protocol_path or builtin_protocol(DEFAULT_PROTOCOL), known={"recruitment", "model"},
-                             purpose="trial")
+    protocol = load_protocol(protocol_path or builtin_protocol(controller_spec(controller).default_protocol),
+                             known={"recruitment", "model"}, purpose="trial")
     settings, source = controller_settings(controller, subject, subject_path, protocol, overrides)
     out: dict = {"controller": controller, "subject": subject.id, "subject_file": str(subject_path),
                  "settings": settings, "settings_source": source}

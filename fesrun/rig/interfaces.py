@@ -187,6 +187,7 @@ class StimulationChannel:
     def __init__(self, name: str, stimulator, channel: int):
         self.name, self.safety, self.channel = name, stimulator, channel
         self.pulse_width_us = math.nan          # set by Rig.start: the pulse train of the run
+        self.frequency_Hz = math.nan
 
     def send(self, value: float) -> float:
         return self.safety.set_pulses(self.channel, value, self.pulse_width_us)
@@ -217,7 +218,7 @@ class Rig:
         """Start the pulse train at zero current on every stimulation channel."""
         for actuator in self.actuators.values():
             if isinstance(actuator, StimulationChannel):
-                actuator.pulse_width_us = pulse_width_us
+                actuator.pulse_width_us, actuator.frequency_Hz = pulse_width_us, frequency_Hz
         self.stimulator.start(frequency_Hz, pulse_width_us)
 
     def stop(self) -> None:

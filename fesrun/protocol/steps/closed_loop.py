@@ -156,7 +156,7 @@ def compile_plan(p: dict, b, ctx, dry: bool) -> dict:
 def metrics(record, plan, calibration, earlier: dict) -> dict:
     """Tables 3.2-4.3: RMS errors over the step and its windows, RMS current, final fitness estimate,
     the controller's per-sample time (``control_ms``, the whole ``update``) and the NMPC's solve time."""
-    from ...analysis.metrics import time_stats, tracking_metrics
+    from ...analysis.metrics import actuator_metrics, time_stats, tracking_metrics
     cols = record.view()
     t = cols["t_s"] - cols["t_s"][0]
     out = tracking_metrics(t, cols["theta_deg"], cols["theta_ref_deg"], cols["applied_mA"], plan.reference.windows_s)
@@ -168,6 +168,11 @@ def metrics(record, plan, calibration, earlier: dict) -> dict:
         if "est_iterations" in cols:
             out["solve_ms"]["iterations_mean"] = float(np.mean(cols["est_iterations"][1:]))
     out["clamped_samples"] = int(np.count_nonzero(cols["clamp"]))
+    motor = cols.get("knee_motor_applied_Nm")
+    if motor is not None:               # a hybrid controller: what each actuator did (chapters 5-6)
+        out.update(actuator_metrics(t, cols["u_command"], cols["applied_mA"], cols["theta_deg"], record.attrs,
+                                    motor, cols.get("est_fitness"), cols.get("est_mode")))
+        out["motor_clamped_samples"] = int(np.count_nonzero(cols["knee_motor_clamp"]))
     return out
 
 
