@@ -224,6 +224,7 @@ def test_an_actuator_that_fails_to_stop_does_not_keep_the_others_going():
     plant = load_subject(find_virtual_subject("P1"))
     rig = make_sim_rig(plant, SimRigConfig(), StimulationLimits(60.0, 5000.0), seed=1)
     broken, motor = Motor(rig), Motor(rig)
+    del rig.actuators[KNEE_MOTOR.name]             # (the simulated rig's own motor: replaced by these two, in order)
 
     def failing_stop():
         broken.stop_order.append("broken")
@@ -242,6 +243,7 @@ def test_an_actuator_that_fails_to_stop_does_not_keep_the_others_going():
 def test_a_link_to_an_actuator_the_rig_lacks_is_refused(tmp_path):
     plant = load_subject(find_virtual_subject("P1"))
     rig = make_sim_rig(plant, SimRigConfig(), StimulationLimits(60.0, 5000.0), seed=1)
+    del rig.actuators[KNEE_MOTOR.name]             # a rig without the simulated rig's motor
     controller = Scripted([], actuators=(QUADRICEPS.name, KNEE_MOTOR.name))
     with pytest.raises(InputError, match="knee_motor, which this rig doesn't have"):
         control_link(controller, rig, model_subject(plant))

@@ -210,12 +210,9 @@ def test_a_realtime_nmpc_trial_keeps_its_deadlines(folders, tmp_path):
     assert step.columns["control_ms"].size == 150
 
 
-def test_a_controller_that_drives_an_actuator_the_rig_lacks_is_refused(folders, monkeypatch):
-    """A controller declares what it drives; the built-in rig has no knee motor: exit 2, nothing runs."""
-    from fesrun.actuators import KNEE_MOTOR, QUADRICEPS
-    from fesrun.control import registry
-    hybrid = replace(registry.CONTROLLERS["pd"], actuators=(QUADRICEPS.name, KNEE_MOTOR.name))
-    monkeypatch.setitem(registry.CONTROLLERS, "pd", hybrid)
-    result = run(folders, "trial", "pd", "P1", "--seed", "1")
-    assert_refused(result, folders, "the pd controller drives knee_motor, which the built-in simulated rig doesn't "
-                                    "have (it has: quadriceps)")
+def test_a_controller_that_drives_an_actuator_the_rig_lacks_is_refused(folders):
+    """A controller declares what it drives; a rig file without a knee motor: exit 2, nothing runs."""
+    rig = Path(__file__).resolve().parents[1] / "rigs" / "rehastim2.yaml"
+    result = run(folders, "trial", "dca", "P1", "--seed", "1", "--rig", str(rig))
+    assert_refused(result, folders, f"the dca controller drives knee_motor, which {rig} doesn't have (it has: "
+                                    f"quadriceps)")
