@@ -263,7 +263,7 @@ def build_fc(subject: Subject, dt_s: float, settings: dict, reference_rad=None) 
     """Build the ``fc`` controller from the subject's fitted Ta and fatigue parameters and validated settings."""
     if not dt_s > 0:
         raise InputError(f"the sample interval must be positive, got {dt_s!r} s")
-    if subject.Ta is None or subject.fatigue is None:
+    if not subject.Ta or subject.fatigue is None:        # (Ta = 0: no activation dynamics, eq. 3.45 needs them)
         raise InputError(f"subject {subject.id}: the fc controller needs the fitted activation (Ta) and fatigue "
                          f"(T_f, T_r, mu_min) parameters; identify them first")
     s = settings

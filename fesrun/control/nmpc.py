@@ -304,7 +304,10 @@ def _in_box(value: float, lo: float, hi: float) -> float:
 
 
 def _check_model(subject: Subject, settings: dict) -> None:
-    """The fatigue formulation predicts with the fatigue model: refuse a subject file without one."""
+    """The prediction has an activation state, the fatigue formulation a fatigue model: refuse a file without them."""
+    if not subject.Ta:
+        raise InputError(f"subject {subject.id} has no activation dynamics (no activation section: section 5.1's "
+                         f"muscle), which the NMPC's prediction model (eq. 4.6) needs; use the switching controller")
     if settings["formulation"] == FATIGUE and subject.fatigue is None:
         raise InputError(f"subject {subject.id} has no fatigue model, which the NMPC's default formulation "
                          f"predicts with; identify it (the fatigue step of the identification protocol) or use "

@@ -1,4 +1,5 @@
-"""Properties every controller must have, whatever it is fed: stimulation in [0, 1], never NaN.
+"""Properties every controller must have, whatever it is fed: stimulation in [0, 1], a motor torque within the
+subject file's limit, never NaN.
 
 Each controller in :data:`NAMES` is built from the registry for random subjects and random
 settings (drawn around its defaults within its keys' ranges), then driven with random angles,
@@ -15,18 +16,21 @@ import numpy as np
 import pytest
 from loop import identified_frame, virtual
 
-from fesrun.actuators import QUADRICEPS
+from fesrun.actuators import KNEE_MOTOR, QUADRICEPS
 from fesrun.control.base import ESTIMATE_UNITS, Command, Controller, Reference
 from fesrun.control.registry import CONTROLLERS
 from fesrun.models import FatigueParams
+from fesrun.errors import InputError
+from fesrun.models.subject import MotorModel
 
-NAMES = ["pd", "pid", "fc", "nmpc"]
-PARTICIPANTS = ["P1", "P2", "P3", "SCI1"]
+NAMES = ["pd", "pid", "fc", "nmpc", "switching", "dca"]
+PARTICIPANTS = ["P1", "P2", "P3", "SCI1", "SCI2"]
 DRAWS = 300                          # parameter sets per controller
 # (but the NMPC, whose every build solves its terminal-weight table: 80 sets cover its settings' ranges
 # in a quarter of the time)
-DRAWS_OF = {"nmpc": 80}
+DRAWS_OF = {"nmpc": 80, "dca": 60}
 STEPS = 40                           # updates per parameter set
+NEED_ACTIVATION = {"fc", "nmpc", "dca"}     # controllers whose models have an activation state
 WILD = [math.nan, math.inf, -math.inf, 1e300, -1e300, 1e9, -1e9, 7.0, -7.0]
 
 
@@ -41,7 +45,14 @@ def random_subject(rng: np.random.Generator):
     threshold = float(rng.uniform(15.0, 40.0))
     stim = replace(base.stimulation, threshold_mA=threshold,
                    saturation_mA=float(rng.uniform(threshold + 10.0, base.stimulation.max_mA)))
-    subject = replace(base, knee=knee, Ta=float(rng.uniform(0.02, 0.5)), fatigue=fatigue, stimulation=stim)
+    muscle = k.exp_tanh
+    if muscle is not None:                       # section 5.1's curves (SCI2), off by up to 30 % too
+        knee = replace(knee, exp_tanh=replace(muscle, **{n: getattr(muscle, n) * float(rng.uniform(0.7, 1.3))
+                                                         for n in ("c1", "c2", "c3", "c4", "c5")}))
+    Ta = 0.0 if muscle is not None and rng.random() < 0.5 else float(rng.uniform(0.02, 0.5))
+    motor = MotorModel(torque_constant_Nm_per_A=float(rng.uniform(0.5, 10.0)), max_current_A=float(rng.uniform(0.5, 10.0)),
+                       max_torque_Nm=float(rng.uniform(1.0, 60.0)))
+    subject = replace(base, knee=knee, Ta=Ta, fatigue=fatigue, stimulation=stim, motor=motor)
     return identified_frame(subject)
 
 
@@ -83,21 +94,27 @@ def random_reference(rng: np.random.Generator) -> Reference:
     return Reference(float(rng.uniform(-0.5, 1.5)), float(rng.normal(0.0, 2.0)), float(rng.normal(0.0, 10.0)))
 
 
-def random_applied(rng: np.random.Generator, last_u: float) -> dict:
-    r = rng.random()
-    if r < 0.05:
-        return {QUADRICEPS.name: float(rng.choice(WILD))}
-    if r < 0.2:
-        return {QUADRICEPS.name: float(rng.uniform(-1.0, 2.0))}  # a rig that reports nonsense must not break the estimates
-    return {QUADRICEPS.name: last_u}
+def random_applied(rng: np.random.Generator, last: dict) -> dict:
+    """What the rig applied: usually the last command; sometimes nonsense (a rig that reports nonsense must
+    not break the estimates)."""
+    out = {}
+    for name, value in last.items():
+        r = rng.random()
+        out[name] = (float(rng.choice(WILD)) if r < 0.05 else
+                     float(rng.uniform(-1.0, 2.0)) * (1.0 if name == QUADRICEPS.name else 50.0) if r < 0.2 else value)
+    return out
 
 
-def check_command(cmd, controller) -> float:
-    """The command names exactly the controller's actuators; the stimulation is a number in [0, 1]."""
-    assert isinstance(cmd, Command) and set(cmd) == set(controller.actuators) == {QUADRICEPS.name}, cmd
+def check_command(cmd, controller, subject) -> dict:
+    """The command names exactly the controller's actuators; the stimulation is a number in [0, 1], a motor's
+    torque a number within the subject file's limit."""
+    assert isinstance(cmd, Command) and set(cmd) == set(controller.actuators), cmd
     u = cmd[QUADRICEPS.name]
     assert isinstance(u, float) and not math.isnan(u) and 0.0 <= u <= 1.0, u
-    return u
+    if KNEE_MOTOR.name in cmd:
+        torque = cmd[KNEE_MOTOR.name]
+        assert isinstance(torque, float) and abs(torque) <= subject.motor.torque_limit_Nm + 1e-9, (torque, subject.motor)
+    return dict(cmd)
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -107,14 +124,23 @@ def test_stimulation_always_in_unit_box(name):
     dt = 0.01
     for _ in range(DRAWS_OF.get(name, DRAWS)):
         subject = random_subject(rng)
-        c = spec.build(subject, dt, random_settings(spec.keys, rng))
+        if not subject.Ta and name in NEED_ACTIVATION:     # (a model without activation dynamics: refused, exit 2)
+            with pytest.raises(InputError, match="activation"):
+                spec.build(subject, dt, random_settings(spec.keys, rng))
+            continue
+        settings = random_settings(spec.keys, rng)
+        if name == "switching":               # (a band the wrong way round is refused: tests/control/test_switching.py)
+            low, high = sorted((settings["to_motor_below"], settings["to_fes_at"]))
+            settings["to_motor_below"], settings["to_fes_at"] = low, max(high, low + 0.01)
+        c = spec.build(subject, dt, settings)
         assert isinstance(c, Controller)
         assert set(c.estimate_names) <= set(ESTIMATE_UNITS)
         t = float(rng.uniform(0.0, 100.0))
         c.reset(t, random_angle(rng))
-        u = 0.0
+        last = {name: 0.0 for name in c.actuators}
         for _ in range(STEPS):
-            u = check_command(c.update(t, random_angle(rng), random_reference(rng), random_applied(rng, u)), c)
+            last = check_command(c.update(t, random_angle(rng), random_reference(rng), random_applied(rng, last)), c,
+                                 subject)
             assert len(c.estimates()) == len(c.estimate_names)
             t += dt * float(rng.choice([1.0, 1.0, 1.0, 0.0, 2.0, 30.0]))     # on time, repeated, late, very late
 
@@ -123,12 +149,13 @@ def test_stimulation_always_in_unit_box(name):
 def test_recovers_after_bad_samples(name):
     """Wild samples in a smooth run: the command stays in the box and, once they stop, is finite again and not stuck at 0."""
     spec = CONTROLLERS[name]
-    subject = identified_frame(virtual("P1"))
+    subject = identified_frame(virtual("SCI1" if name in ("switching", "dca") else "P1"))
     c = spec.build(subject, 0.01, {k.name: k.default for k in spec.keys})
     c.reset(0.0, 0.0)
-    u = 0.0
+    last = {name: 0.0 for name in c.actuators}
     for k in range(300):
         t = 0.01 * k
         theta = WILD[k % len(WILD)] if 100 <= k < 100 + 3 * len(WILD) and k % 3 == 0 else 0.0
-        u = check_command(c.update(t, theta, Reference(0.5), {QUADRICEPS.name: u}), c)
-    assert u > 0.0              # the shank is held 0.5 rad below the reference: it still asks for stimulation
+        last = check_command(c.update(t, theta, Reference(0.5), last), c, subject)
+    # the shank is held 0.5 rad below the reference: it still asks for stimulation (or motor torque)
+    assert last[QUADRICEPS.name] > 0.0 or last.get(KNEE_MOTOR.name, 0.0) > 0.0
