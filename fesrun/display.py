@@ -179,6 +179,12 @@ METRIC_LABELS = {
     "final_fitness": ("final fatigue estimate (fitness)", ""), "peak_torque_Nm": ("peak torque", "N m"),
     "torque_time_integral_Nms": ("torque-time integral", "N m s"), "ntti_s": ("normalised torque-time integral", "s"),
     "clamped_samples": ("samples changed by the clamp", ""),
+    "fitness_min": ("lowest fatigue estimate (fitness)", ""),
+    "rms_stimulation": ("RMS normalised stimulation (asked)", ""),
+    "stimulation_charge_mC": ("stimulation charge", "mC"), "time_fes_s": ("time stimulating", "s"),
+    "rms_motor_torque_Nm": ("motor RMS torque", "N m"), "rms_motor_current_A": ("motor RMS current", "A"),
+    "motor_energy_J": ("motor electrical energy", "J"), "time_motor_s": ("time with motor current", "s"),
+    "motor_clamped_samples": ("samples the motor's limits changed", ""),
 }
 
 
@@ -196,6 +202,10 @@ def _metric_rows(metrics: dict):
             yield f"RMS error, window {name[4:-4]}", f"{value:.4g}", "deg"
         elif name == "normalized_by":
             yield "normalised by the peak of", str(value), ""
+        elif name == "switch_times_s" and value:
+            yield "switches (s: to which)", ", ".join(f"{t:.2f}: {to}" for t, to in value), ""
+        elif name == "motor_phases_s" and value:
+            yield "completed motor phases", ", ".join(f"{d:.2f}" for d in value), "s"
 
 
 def trial_table(step_metrics: dict, deadlines: dict | None = None, title: str = "Trial metrics") -> Table:

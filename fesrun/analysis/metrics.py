@@ -204,7 +204,7 @@ def actuator_metrics(t_s: np.ndarray, u_command: np.ndarray, applied_mA: np.ndar
                    motor_energy_J=motor_energy(dt, current, motor_Nm, rate,
                                                attrs.get("knee_motor_winding_resistance_ohm", math.nan)),
                    time_motor_s=float(np.count_nonzero(np.abs(current) >= 1e-3) * dt))
-    if fitness is not None:
+    if fitness is not None:            # (every closed-loop step with a fitness estimate reports it too)
         out["fitness_min"] = float(np.min(fitness)) if np.size(fitness) else math.nan
     switches = switch_times(t_s, mode) if mode is not None else []
     out["switch_times_s"] = switches

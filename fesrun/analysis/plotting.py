@@ -28,7 +28,7 @@ if TYPE_CHECKING:
 
 DPI = 150
 WIDTH_IN = 8.0
-CONTROLLER_LABELS = {"pd": "PD", "pid": "PID", "fc": "FC", "nmpc": "NMPC"}
+CONTROLLER_LABELS = {"pd": "PD", "pid": "PID", "fc": "FC", "nmpc": "NMPC", "switching": "switching", "dca": "DCA"}
 MEASURED, DESIRED, MODEL, CURRENT, ALTERNATIVE = "C0", "black", "C3", "C2", "0.45"
 
 

@@ -162,6 +162,7 @@ def metrics(record, plan, calibration, earlier: dict) -> dict:
     out = tracking_metrics(t, cols["theta_deg"], cols["theta_ref_deg"], cols["applied_mA"], plan.reference.windows_s)
     if "est_fitness" in cols:
         out["final_fitness"] = float(cols["est_fitness"][-1])
+        out["fitness_min"] = float(np.min(cols["est_fitness"]))
     out["control_ms"] = time_stats(cols["control_ms"])
     if "est_solve_ms" in cols:
         out["solve_ms"] = time_stats(cols["est_solve_ms"][1:])
@@ -258,6 +259,49 @@ def fitness_figure(fig, session, step) -> bool:
     return True
 
 
+def _is_hybrid(step) -> bool:
+    return "knee_motor_applied_Nm" in step.columns
+
+
+def hybrid_figure(fig, session, step) -> bool:
+    """A hybrid trial (Figs. 5.4, 6.2-6.3): angle, each actuator's command and what it applied, the fitness
+    estimate, with the switching instants as dashed red lines (Fig. 5.4)."""
+    from ...analysis import plotting as P
+    from ...analysis.metrics import switch_times
+    if not _is_hybrid(step):
+        return False
+    t = P.step_time(step)
+    axes = fig.subplot_mosaic([["angle"], ["stimulation"], ["motor"], ["fitness"]],
+                              height_ratios=[2.0, 1.0, 1.0, 1.0], sharex=True)
+    draw_angle(axes["angle"], step)
+    metrics = P.step_metrics(session, step)
+    axes["angle"].set_title(metrics_text(metrics), fontsize=9, loc="left")
+    ax = axes["stimulation"]
+    ax.plot(t, P.col(step, "u_command"), color=P.CURRENT, lw=0.9, label="normalised stimulation asked")
+    ax.set_ylabel("stimulation u")
+    ax.set_ylim(-0.05, 1.05)
+    ax = axes["motor"]
+    ax.plot(t, P.col(step, "knee_motor_applied_Nm"), color="C1", lw=0.9, label="motor torque applied")
+    ax.set_ylabel("motor (N m)")
+    ax = axes["fitness"]
+    if "est_fitness" in step.columns:
+        ax.plot(t, P.col(step, "est_fitness"), color=P.MEASURED, lw=1.0, label="estimated fitness")
+    ax.set_ylim(0.0, 1.05)
+    ax.set_ylabel("fitness \u03bc")
+    ax.set_xlabel("time in step (s)")
+    if "est_mode" in step.columns:
+        for k, (when, _) in enumerate(switch_times(t, P.col(step, "est_mode"))):
+            for name in axes:
+                axes[name].axvline(when, color="C3", ls="--", lw=0.8, label="switch FES <-> motor" if k == 0 and
+                                   name == "fitness" else None)
+    for name in ("angle", "stimulation", "motor"):
+        axes[name].tick_params(labelbottom=False)
+    P.figure_legend(fig, ncols=4)
+    controller = P.CONTROLLER_LABELS.get(session.attrs.get("controller", ""), session.attrs.get("controller", ""))
+    P.title(fig, f"Hybrid {controller}: {step.attrs.get('name', step.group)} (cf. Figs. 5.4, 6.2)", session)
+    return True
+
+
 KIND = StepKind(
     name="closed_loop", source="3.5, 4.3",
     summary="trial: the controller stimulates to follow a reference (set points or a sinusoid); the leg is free",
@@ -265,4 +309,5 @@ KIND = StepKind(
     metrics=metrics, closed_loop=True,
     figures=(StepFigure("tracking", 6.0, tracking_figure, applies=_is_tracking),
              StepFigure("regulation", 6.0, tracking_figure, applies=lambda step: not _is_tracking(step)),
-             StepFigure("fitness", 4.2, fitness_figure)))
+             StepFigure("fitness", 4.2, fitness_figure),
+             StepFigure("hybrid", 8.0, hybrid_figure, applies=_is_hybrid)))
