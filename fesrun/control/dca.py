@@ -49,6 +49,9 @@ KEYS = {"dca": [
     Key("fes_share", "number", default=0.5, lo=0.0, hi=1.0,
         help="share of the set point's holding torque the desired inputs give the rested muscle (the rest: the "
              "motor); section 6.3: 0.5"),
+    Key("motor_takes_shortfall", "bool", default=False,
+        help="the motor's desired torque takes up what the tiring muscle no longer gives at the desired activation "
+             "(beyond the source; false: the source's fixed share, under which the knee sags as the muscle tires)"),
     Key("offset_free", "bool", default=True,
         help="estimate a constant disturbance torque and regulate to the equilibrium that includes it"),
     Key("horizon_s", "number", default=0.5, lo=0.02, hi=5.0, help="prediction horizon, s (section 6.3: 0.5)"),
@@ -116,6 +119,7 @@ class DCAController:
         self.offset_free = bool(settings["offset_free"])
         self.motor_limit_Nm = subject.motor.torque_limit_Nm
         self.share = settings["fes_share"]
+        self.shortfall = bool(settings["motor_takes_shortfall"])
         self.p = np.concatenate((parameter_vector(subject), (self.motor_limit_Nm,)))
         options = SolverOptions(horizon_s=settings["horizon_s"], n_grid=settings["grid_points"],
                                 max_iterations=settings["iterations"], line_search=settings["line_search"],
@@ -164,7 +168,8 @@ class DCAController:
             velocity, tau_d = self.velocity.update(theta_rad), 0.0
         theta_ref = reference.theta_rad
         p = self.p
-        eq = shared_equilibrium(theta_ref, p, self.share, self.motor_limit_Nm, tau_d)
+        eq = shared_equilibrium(theta_ref, p, self.share, self.motor_limit_Nm, tau_d,
+                                mu if self.shortfall else 1.0)
         if abs(eq.torque_Nm - eq.motor_Nm) > 1e-9 and eq.activation >= 1.0 and theta_ref not in self.unheld:
             self.unheld.append(theta_ref)
         interpolate_table(self.grid, self._fitness_grid, self.P, theta_ref, 1.0, self.solver.P)

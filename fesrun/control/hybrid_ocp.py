@@ -123,10 +123,15 @@ def rested_muscle_torque(theta, p):
 
 
 def shared_equilibrium(theta_rad: float, p: np.ndarray, fes_share: float, motor_limit_Nm: float,
-                       tau_d_Nm: float = 0.0) -> SharedEquilibrium:
-    """Return the set point's :class:`SharedEquilibrium` for a prediction parameter vector ``p``."""
+                       tau_d_Nm: float = 0.0, fitness: float = 1.0) -> SharedEquilibrium:
+    """Return the set point's :class:`SharedEquilibrium` for a prediction parameter vector ``p``.
+
+    The desired activation is the rested muscle's share; the desired motor torque is what that
+    activation leaves at ``fitness`` (1, the source's: the motor's desired torque never grows as the
+    muscle tires; the estimated fitness: the motor's desired torque takes up the muscle's shortfall).
+    """
     torque = float(holding_torque(theta_rad, tau_d_Nm, p))
     muscle = float(rested_muscle_torque(theta_rad, p))
     a = min(max(fes_share * torque / muscle, 0.0), 1.0) if muscle > 0.0 else 0.0
-    motor = min(max(torque - muscle * a, -motor_limit_Nm), motor_limit_Nm)
+    motor = min(max(torque - muscle * a * fitness, -motor_limit_Nm), motor_limit_Nm)
     return SharedEquilibrium(theta_rad, torque, a, motor)
