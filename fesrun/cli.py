@@ -281,7 +281,9 @@ def protocol_kinds(
 
 
 ControllerName = Annotated[str, typer.Argument(help="Controller: pd, pid, fc (chapter 3's fatigue-compensating "
-                                                    "NN backstepping) or nmpc (chapter 4's gradient-projection NMPC).")]
+                                                    "NN backstepping), nmpc (chapter 4's gradient-projection NMPC), "
+                                                    "switching (chapter 5: FES or a knee motor, by the estimated "
+                                                    "fatigue) or dca (chapter 6: FES and the motor together).")]
 SetOption = Annotated[Optional[list[str]], typer.Option(
     "--set", metavar="KEY=VALUE", help="Controller setting for this run (repeatable), e.g. --set formulation=chapter4 "
                                        "--set iterations=4. See `fesrun controller settings`.")]
@@ -308,12 +310,18 @@ def _parse_sets(items: list[str] | None) -> dict:
     "rig's measurements. On the simulated rig the plant is a virtual participant: the identification model itself "
     "with its true parameters, so the controller meets only the fit's small errors, sensor noise and the "
     "stimulator's steps -- not a person's (README: what the simulator models). Trial angles are degrees above the "
-    "subject's relaxed rest, extension positive. The "
-    "default protocol is protocols/regulation-40.yaml (rest, then 40 deg at 5 s); others: tracking-30s, "
-    "tracking-120s, regulation-multi, disturbance, fatigue-comparison. Every sample, the reference and the "
+    "subject's relaxed rest, extension positive. The default protocol is protocols/regulation-40.yaml (rest, then "
+    "40 deg at 5 s) for pd, pid, fc and nmpc, protocols/switching-sinusoid.yaml (10-50 deg, period 4 s, 150 s; "
+    "chapter 5) for switching and protocols/dca-regulation.yaml (40 deg from 2 s, 60 s; chapter 6) for dca; others: "
+    "tracking-30s, tracking-120s, regulation-multi, disturbance, fatigue-comparison.\n\n"
+    "The hybrid controllers (switching: FES or a knee motor, on the estimated fatigue; dca: both at once) need the "
+    "subject file's motor section (torque_constant_Nm_per_A, max_current_A, max_torque_Nm: this person's limit) and "
+    "a rig with a knee motor (every simulated rig; a serial rig file's motor section). Every sample, the reference "
+    "and the "
     "controller's estimates go to RESULTS/SUBJECT/<time>_trial-CONTROLLER.h5; the metrics (RMS and steady-state "
     "RMS error, RMS current, fatigue estimate, the controller's time per sample, normalised torque-time integral, "
-    "late samples) are printed and stored. Ctrl-C stops stimulation at once and keeps the data.\n\n"
+    "late samples; with a motor also each actuator's: stimulation charge, motor RMS torque and current, motor "
+    "energy, time on each, switching instants) are printed and stored. Ctrl-C stops stimulation at once and keeps the data.\n\n"
     "On a real rig (--rig FILE with kind: serial) the loop runs on the wall clock; taps of the disturbance "
     "protocol are cued at this terminal (TAP) and weights asked for, the run waiting for Enter with stimulation "
     "off.\n\n"
@@ -321,8 +329,9 @@ def _parse_sets(items: list[str] | None) -> dict:
 def trial(
     controller: ControllerName,
     subject: Annotated[str, typer.Argument(help="Subject id; its fitted model is SUBJECTS/<SUBJECT>.yaml.")],
-    protocol: Annotated[Optional[Path], typer.Option(help="Trial protocol YAML. Default: the built-in "
-                                                          "protocols/regulation-40.yaml.")] = None,
+    protocol: Annotated[Optional[Path], typer.Option(help="Trial protocol YAML. Default: the controller's built-in "
+                                                          "one (regulation-40; switching-sinusoid for switching, "
+                                                          "dca-regulation for dca).")] = None,
     plant: Annotated[Optional[Path], typer.Option(help="Plant file of the virtual participant to simulate. "
                                                        "Default: the virtual participant named SUBJECT.")] = None,
     seed: Seed = None,
@@ -377,13 +386,14 @@ def _trial(controller: str, subject: str, protocol: Path | None, plant: Path | N
     "Print what a controller will use for a subject, without running anything.\n\n"
     "Every setting with where it came from (default, the subject file's control section, the protocol, --set). "
     "For nmpc also the equilibrium state and input at the set point, the linearisation A, B (eq. 4.13), the "
-    "weights Q, R, the terminal weight P (Riccati, eq. 4.12) and the closed-loop poles of the linearisation."))
+    "weights Q, R, the terminal weight P (Riccati, eq. 4.12) and the closed-loop poles of the linearisation; for dca "
+    "the same of the hybrid knee (eq. 6.7, 6.10-6.13), with the holding torque's share between muscle and motor."))
 def controller_show(
     controller: ControllerName,
     subject: Annotated[str, typer.Argument(help="Subject id (SUBJECTS/<SUBJECT>.yaml).")],
     at_deg: Annotated[float, typer.Option("--at-deg", help="Set point, deg above the subject's rest.")] = 40.0,
     protocol: Annotated[Optional[Path], typer.Option(help="Trial protocol whose controller settings apply. "
-                                                          "Default: protocols/regulation-40.yaml.")] = None,
+                                                          "Default: the controller's built-in one.")] = None,
     subjects: SubjectsDir = Path("subjects"),
     set_: SetOption = None,
     json_out: Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")] = False,
