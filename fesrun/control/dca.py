@@ -37,10 +37,10 @@ from ..models.subject import Subject
 from ..settings import Key
 from .base import Command, Reference, clip_unit, plausible_angle, plausible_reference
 from .estimators import MuscleEstimator, VelocityFilter
-from .gradproj import ADAPTIVE, LINE_SEARCHES, GradientProjectionSolver, SolverOptions
+from .gradproj import GradientProjectionSolver
 from .hybrid_ocp import HYBRID, MOTOR, MOTOR_SCALE, STIM, shared_equilibrium
 from .knee_ocp import TAU_D, closed_loop_poles, interpolate_table, parameter_vector, terminal_weight
-from .nmpc import set_point_grid
+from .nmpc import ESTIMATOR_KEYS, SOLVER_KEYS, set_point_grid, solver_options
 from .observer import DisturbanceObserver
 
 MOTOR_NAME, STIM_NAME = KNEE_MOTOR.name, QUADRICEPS.name
@@ -54,13 +54,7 @@ KEYS = {"dca": [
              "(beyond the source; false: the source's fixed share, under which the knee sags as the muscle tires)"),
     Key("offset_free", "bool", default=True,
         help="estimate a constant disturbance torque and regulate to the equilibrium that includes it"),
-    Key("horizon_s", "number", default=0.5, lo=0.02, hi=5.0, help="prediction horizon, s (section 6.3: 0.5)"),
-    Key("grid_points", "int", default=51, lo=3, hi=1001, help="grid points on the horizon, ends included"),
-    Key("iterations", "int", default=2, lo=1, hi=200,
-        help="gradient iterations per sample (real-time budget; benchmarks/dca_speed.py: more buy < 0.3 deg)"),
-    Key("line_search", "str", default=ADAPTIVE, choices=LINE_SEARCHES, help="as the NMPC's (fesrun controller show nmpc)"),
-    Key("tolerance", "number", default=1e-6, lo=0.0, hi=1.0,
-        help="relative change of the cost below which a sample's iterations stop early"),
+    *SOLVER_KEYS,
     Key("q_theta", "number", default=200.0, lo=0.0, help="weight of the angle error, 1/rad^2 (section 6.3: 200)"),
     Key("q_theta_dot", "number", default=20.0, lo=0.0, help="weight of the rate error, s^2/rad^2 (20)"),
     Key("q_activation", "number", default=20.0, lo=0.0, help="weight of the activation error (20)"),
@@ -69,10 +63,7 @@ KEYS = {"dca": [
     Key("r_stimulation", "number", default=20.0, lo=0.0, lo_open=True, help="weight of the stimulation's error (20)"),
     Key("terminal_weight", "str", default="riccati", choices=("riccati", "none"),
         help="terminal cost P: the Riccati solution at the desired equilibrium (eq. 6.10) or none"),
-    Key("observer_bandwidth_rad_s", "number", default=10.0, lo=0.5, hi=200.0,
-        help="disturbance observer bandwidth, rad/s (offset_free)"),
-    Key("velocity_cutoff_Hz", "number", default=10.0, lo=0.1, hi=200.0,
-        help="corner of the velocity filter, Hz (when offset_free is false)"),
+    *ESTIMATOR_KEYS,
 ]}
 
 
@@ -121,9 +112,7 @@ class DCAController:
         self.share = settings["fes_share"]
         self.shortfall = bool(settings["motor_takes_shortfall"])
         self.p = np.concatenate((parameter_vector(subject), (self.motor_limit_Nm,)))
-        options = SolverOptions(horizon_s=settings["horizon_s"], n_grid=settings["grid_points"],
-                                max_iterations=settings["iterations"], line_search=settings["line_search"],
-                                tolerance=settings["tolerance"])
+        options = solver_options(settings)
         Q, R = weights(settings, self.motor_limit_Nm)
         self.solver = GradientProjectionSolver(HYBRID, options, np.array([-1.0, 0.0]), np.array([1.0, 1.0]), Q, R,
                                                np.zeros((4, 4)))

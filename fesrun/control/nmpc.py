@@ -56,12 +56,8 @@ MAX_EXACT_SET_POINTS = 64      # a reference with more distinct values is tabula
 FITNESS_POINTS = 6             # the fatigue formulation's P: at these fitness values, from the lowest to 1
 FITNESS_FLOOR = 0.05           # below it the muscle holds nothing the horizon could use
 
-KEYS = {"nmpc": [
-    Key("formulation", "str", default=FATIGUE, choices=(FATIGUE, CHAPTER4),
-        help="prediction model: 'fatigue' (eq. 4.6 + fitness state eq. 3.6) or 'chapter4' (eq. 4.6 as published)"),
-    Key("offset_free", "bool", default=True,
-        help="estimate a constant disturbance torque and regulate to the equilibrium that includes it "
-             "(removes the steady-state offset a model error leaves)"),
+# The gradient-projection solver's settings and the estimators', shared with the DCA (fesrun.control.dca).
+SOLVER_KEYS = [
     Key("horizon_s", "number", default=0.5, lo=0.02, hi=5.0, help="prediction horizon, s (source: 0.5)"),
     Key("grid_points", "int", default=51, lo=3, hi=1001, help="grid points on the horizon, ends included"),
     Key("iterations", "int", default=2, lo=1, hi=200, help="gradient iterations per sample (real-time budget)"),
@@ -70,6 +66,29 @@ KEYS = {"nmpc": [
              "'three_point' (GRAMPC's: three trial steps; fesrun 0.1's default) or 'explicit' (Barzilai-Borwein)"),
     Key("tolerance", "number", default=1e-6, lo=0.0, hi=1.0,
         help="relative change of the cost below which a sample's iterations stop early (fesrun 0.1: 1e-8)"),
+]
+ESTIMATOR_KEYS = [
+    Key("observer_bandwidth_rad_s", "number", default=10.0, lo=0.5, hi=200.0,
+        help="disturbance observer bandwidth, rad/s (offset_free)"),
+    Key("velocity_cutoff_Hz", "number", default=10.0, lo=0.1, hi=200.0,
+        help="corner of the velocity filter, Hz (when offset_free is false)"),
+]
+
+
+def solver_options(settings: dict) -> SolverOptions:
+    """Return the solver's options from a controller's validated :data:`SOLVER_KEYS` settings."""
+    return SolverOptions(horizon_s=settings["horizon_s"], n_grid=settings["grid_points"],
+                         max_iterations=settings["iterations"], line_search=settings["line_search"],
+                         tolerance=settings["tolerance"])
+
+
+KEYS = {"nmpc": [
+    Key("formulation", "str", default=FATIGUE, choices=(FATIGUE, CHAPTER4),
+        help="prediction model: 'fatigue' (eq. 4.6 + fitness state eq. 3.6) or 'chapter4' (eq. 4.6 as published)"),
+    Key("offset_free", "bool", default=True,
+        help="estimate a constant disturbance torque and regulate to the equilibrium that includes it "
+             "(removes the steady-state offset a model error leaves)"),
+    *SOLVER_KEYS,
     Key("q_theta", "number", default=10.0, lo=0.0, help="weight of the angle error, 1/rad^2 (eq. 4.18)"),
     Key("q_theta_dot", "number", default=5.0, lo=0.0, help="weight of the rate error, s^2/rad^2 (eq. 4.18)"),
     Key("q_activation", "number", default=1.0, lo=0.0, help="weight of the activation error (eq. 4.18)"),
@@ -77,10 +96,7 @@ KEYS = {"nmpc": [
     Key("r", "number", default=1.0, lo=0.0, lo_open=True, help="weight of the stimulation error (eq. 4.18)"),
     Key("terminal_weight", "str", default="riccati", choices=("riccati", "none"),
         help="terminal cost P: the Riccati solution at the set point (eq. 4.12) or none"),
-    Key("observer_bandwidth_rad_s", "number", default=10.0, lo=0.5, hi=200.0,
-        help="disturbance observer bandwidth, rad/s (offset_free)"),
-    Key("velocity_cutoff_Hz", "number", default=10.0, lo=0.1, hi=200.0,
-        help="corner of the velocity filter, Hz (when offset_free is false)"),
+    *ESTIMATOR_KEYS,
 ]}
 
 
@@ -222,9 +238,7 @@ class NMPCController:
         self.model = KNEE4 if self.with_fatigue else KNEE3
         self.actuators = self.model.inputs
         self._u_min, self._u_max = np.array(self.model.u_min, dtype=float), np.array(self.model.u_max, dtype=float)
-        options = SolverOptions(horizon_s=settings["horizon_s"], n_grid=settings["grid_points"],
-                                max_iterations=settings["iterations"], line_search=settings["line_search"],
-                                tolerance=settings["tolerance"])
+        options = solver_options(settings)
         Q, R = weights(settings, self.model.nu)
         self.solver = GradientProjectionSolver(self.model, options, self._u_min, self._u_max, Q, R, np.zeros_like(Q))
         fitness = np.linspace(max(subject.fatigue.mu_min, FITNESS_FLOOR), 1.0, FITNESS_POINTS) \

@@ -45,8 +45,6 @@ from collections.abc import Mapping
 
 from ..actuators import KNEE_MOTOR, QUADRICEPS
 from ..errors import InputError
-from ..models import core
-from ..models.core import HALF_PI, THETA_EQ
 from ..models.subject import Subject
 from ..models.switched import FES, MOTOR, input_gain, linearizing_torque
 from ..settings import Key
