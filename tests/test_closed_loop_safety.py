@@ -248,3 +248,22 @@ def test_a_link_to_an_actuator_the_rig_lacks_is_refused(tmp_path):
     with pytest.raises(InputError, match="knee_motor, which this rig doesn't have"):
         control_link(controller, rig, model_subject(plant))
 
+
+
+def test_after_a_closed_loop_step_the_rigs_own_motor_gives_no_torque(tmp_path):
+    """The simulated rig's knee motor behind its safety layer: a step that ends leaves no torque on the leg
+    (a rest or contraction step after it must not be pushed by the last command)."""
+    protocol = load_protocol("safety.yaml", text=PROTOCOL, purpose="trial")
+    step = protocol.steps[0]
+    plant = load_subject(find_virtual_subject("SCI1"))
+    rig = make_sim_rig(plant, SimRigConfig(), StimulationLimits(60.0, 5000.0), seed=1, person_motor=plant.motor)
+    rig.start(35.0, 400.0)
+    store = SessionStore.create(tmp_path, "S", "trial-test", {})
+    controller = Scripted([{QUADRICEPS.name: 0.0, KNEE_MOTOR.name: 12.0}] * 300, (QUADRICEPS.name, KNEE_MOTOR.name))
+    runner = Runner(rig, store, 100.0)
+    runner.run_step(step, compile_step(step, PlanContext(100.0, THRESHOLD_MA, SATURATION_MA)),
+                    control_link(controller, rig, model_subject(plant)))
+    store.finish("complete")
+    recorded = open_session(store.path).steps["01_loop"].columns["knee_motor_applied_Nm"]
+    assert recorded[-1] == pytest.approx(12.0)                  # it pushed during the step
+    assert rig.plant.motor_command_A == 0.0 and rig.plant.motor_current_A == 0.0

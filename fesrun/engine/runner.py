@@ -99,8 +99,12 @@ class Runner:
                 self.rig.stop()             # first: nothing else runs before stimulation is off
             self._set_disturbance(0.0)
             raise
-        # Between steps nothing is stimulated, whatever the next step does first.
+        # Between steps nothing is stimulated and no motor pushes, whatever the next step does first (a motor's
+        # drive is disabled: its torque goes at once, as the stimulation's does; the next step starts it from 0).
         self.quadriceps.send(0.0)
+        for actuator in self.rig.actuators.values():
+            if actuator.safety is not self.rig.stimulator:
+                actuator.stop()
         self.store.end_step(record, "complete")
         if self.progress is not None:
             self.progress(step, plan.n * self.dt_s, plan.n * self.dt_s)
