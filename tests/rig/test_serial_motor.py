@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
 from fesrun.actuators import KNEE_MOTOR
@@ -146,3 +147,39 @@ def test_a_rig_file_with_a_motor_on_a_board_without_one_is_refused_at_opening(tm
             open_serial_rig(load_rig_description(path), RigInputs(StimulationLimits(60.0, 2000.0), 1, True))
         with lab.stimulator.lock:
             assert not lab.stimulator.device.stimulating
+
+
+HYBRID_TRIAL = """\
+name: short-hybrid
+sample_rate_Hz: 100
+stimulation: {channel: 1, frequency_Hz: 35, pulse_width_us: 400, max_mA: 80}
+steps:
+  - closed_loop: {name: hold, duration_s: 4, set_points: [[0, 0], [1, 40]], ssrms_s: [3, 4]}
+"""
+
+
+def test_a_dca_trial_drives_the_board_motor_and_the_stimulator_through_the_drivers(tmp_path):
+    """Chapter 6's DCA on the emulated hybrid rig, on the wall clock: both actuators through their drivers."""
+    import shutil
+    from fesrun.experiments.trial import prepare_trial, run_trial
+    from fesrun.io.store import open_session
+    plant = load_subject(find_virtual_subject("SCI1"))
+    subjects = tmp_path / "subjects"
+    subjects.mkdir()
+    shutil.copy(find_virtual_subject("SCI1"), subjects / "SCI1.yaml")
+    (tmp_path / "hybrid.yaml").write_text(HYBRID_TRIAL)
+    with EmulatedLab(plant, LabSettings(motor_Nm_per_A=6.0, motor_max_current_A=8.0)) as lab:
+        (tmp_path / "rig.yaml").write_text(lab.rig_file())
+        outcome = run_trial(prepare_trial("dca", "SCI1", tmp_path / "hybrid.yaml", subjects_dir=subjects,
+                                          results_dir=tmp_path / "results", rig_path=tmp_path / "rig.yaml"),
+                            realtime=True)
+        with lab.board.lock:
+            board = lab.board.device
+            assert not board.motor_enabled                       # disabled at the step's end
+            assert any("motor off" in what for _, what in board.log)
+    cols = open_session(outcome.results_path).steps["01_hold"].columns
+    motor = np.asarray(cols["knee_motor_applied_Nm"], float)
+    assert motor.max() > 3.0 and np.abs(motor).max() <= plant.motor.max_torque_Nm + 1e-9
+    assert np.asarray(cols["applied_mA"], float).max() > 0.0
+    assert abs(outcome.metrics["ssrms_deg"]) < 10.0                 # it holds near 40 deg
+    assert math.isnan(outcome.metrics["motor_energy_J"])            # the rig file gives no winding resistance
