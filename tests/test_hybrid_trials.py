@@ -173,3 +173,24 @@ def test_both_hybrid_controllers_work_on_identified_parameters(identified, tmp_p
     assert np.max(c["applied_mA"]) <= plant.stimulation.max_mA
     assert np.max(np.abs(c["knee_motor_applied_Nm"])) <= plant.motor.max_torque_Nm + 1e-9
     assert outcome.metrics["ssrms_deg"] < 10.0                              # held near 40 deg, not diverged
+
+
+def test_the_json_of_a_switching_trial_has_the_hybrid_figures(tmp_path):
+    import json
+    from typer.testing import CliRunner
+    from fesrun.cli import app
+    subjects = exact(tmp_path, "SCI2")
+    result = CliRunner().invoke(app, ["trial", "switching", "SCI2", "--json", "--subjects", str(subjects),
+                                      "--results", str(tmp_path / "results")])
+    assert result.exit_code == 0, result.output
+    out = json.loads(result.stdout.strip().splitlines()[-1])
+    assert out["protocol"] == SWITCHING and out["simulated"] is True
+    assert [to for _, to in out["switch_times_s"]][:3] == ["motor", "fes", "motor"]
+    assert len(out["motor_phases_s"]) >= 2 and 0.45 < out["fitness_min"] < 0.5
+    assert out["motor_energy_J"] > 0.0 and out["rms_motor_current_A"] > 0.0
+    export = CliRunner().invoke(app, ["report", "export", "SCI2", "--format", "csv", "--results",
+                                      str(tmp_path / "results")])
+    assert export.exit_code == 0, export.output
+    (csv,) = (tmp_path / "results" / "SCI2" / "export").glob("*_01_tracking.csv")
+    header = csv.read_text().splitlines()[0]
+    assert all(name in header for name in ("knee_motor_applied_Nm", "est_mode", "est_torque_Nm"))
