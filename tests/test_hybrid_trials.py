@@ -194,3 +194,14 @@ def test_the_json_of_a_switching_trial_has_the_hybrid_figures(tmp_path):
     (csv,) = (tmp_path / "results" / "SCI2" / "export").glob("*_01_tracking.csv")
     header = csv.read_text().splitlines()[0]
     assert all(name in header for name in ("knee_motor_applied_Nm", "est_mode", "est_torque_Nm"))
+
+
+@pytest.mark.parametrize("protocol", ["dca-regulation", SWITCHING])
+@pytest.mark.parametrize("controller", ["nmpc", "switching", "dca"])
+def test_each_hybrid_protocol_runs_with_fes_only_nmpc_switching_and_dca(tmp_path, controller, protocol):
+    outcome = trial(exact(tmp_path, "SCI1"), tmp_path, controller, "SCI1", protocol=protocol)
+    c = columns(outcome)
+    assert outcome.prepared.protocol.name == protocol
+    assert np.isfinite(outcome.metrics["ssrms_deg"]) and np.all(np.isfinite(c["theta_deg"]))
+    motor = c.get("knee_motor_applied_Nm")
+    assert (motor is None) == (controller == "nmpc")          # the FES-only NMPC leaves the motor alone
