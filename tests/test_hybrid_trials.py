@@ -160,19 +160,22 @@ def test_dca_metrics_per_actuator_are_the_raw_columns(sci1_regulation):
     assert m["switch_times_s"] == [] and m["motor_phases_s"] == []
 
 
-@pytest.mark.parametrize("controller, protocol", [("dca", "dca-regulation"), ("switching", "dca-regulation")])
-def test_both_hybrid_controllers_work_on_identified_parameters(identified, tmp_path, controller, protocol):
-    """A real identification of SCI1 (not the plant's numbers) with the motor section added, as a researcher does."""
-    fitted = identified("SCI1").subject
-    plant = load_subject(find_virtual_subject("SCI1"))
+@pytest.mark.parametrize("name", ["SCI1", "SCI2"])
+@pytest.mark.parametrize("controller", ["dca", "switching"])
+def test_both_hybrid_controllers_work_on_identified_parameters(identified, tmp_path, controller, name):
+    """A real identification (not the plant's numbers) with the motor section added, as a researcher does. SCI2's
+    muscle is not chapter 2's: its fit is a parabola and a lag (Ta at the fit's 3 ms floor) for curves of another
+    shape and no lag, and the DCA predicts with that Ta at the Heun step's floor (knee_ocp.HEUN_STEPS_PER_TA)."""
+    fitted = identified(name).subject
+    plant = load_subject(find_virtual_subject(name))
     subjects = tmp_path / "subjects"
-    save_subject(replace(fitted, motor=plant.motor, warnings=()), subjects / "SCI1.yaml")
-    outcome = trial(subjects, tmp_path, controller, "SCI1", protocol=protocol)
+    save_subject(replace(fitted, motor=plant.motor, warnings=()), subjects / f"{name}.yaml")
+    outcome = trial(subjects, tmp_path, controller, name, protocol="dca-regulation")
     c = columns(outcome)
     assert np.all(np.isfinite(c["theta_deg"])) and np.all(np.isfinite(c["knee_motor_applied_Nm"]))
-    assert np.max(c["applied_mA"]) <= plant.stimulation.max_mA
+    assert 0.0 < np.max(c["applied_mA"]) <= plant.stimulation.max_mA       # it stimulates, within the limit
     assert np.max(np.abs(c["knee_motor_applied_Nm"])) <= plant.motor.max_torque_Nm + 1e-9
-    assert outcome.metrics["ssrms_deg"] < 10.0                              # held near 40 deg, not diverged
+    assert outcome.metrics["ssrms_deg"] < 8.0       # held near 40 deg (the DCA sags 5.7 deg with the exact model)
 
 
 def test_the_json_of_a_switching_trial_has_the_hybrid_figures(tmp_path):

@@ -111,8 +111,8 @@ class DCAController:
         self.motor_limit_Nm = subject.motor.torque_limit_Nm
         self.share = settings["fes_share"]
         self.shortfall = bool(settings["motor_takes_shortfall"])
-        self.p = np.concatenate((parameter_vector(subject), (self.motor_limit_Nm,)))
         options = solver_options(settings)
+        self.p = np.concatenate((parameter_vector(subject, grid_step_s=options.h_s), (self.motor_limit_Nm,)))
         Q, R = weights(settings, self.motor_limit_Nm)
         self.solver = GradientProjectionSolver(HYBRID, options, np.array([-1.0, 0.0]), np.array([1.0, 1.0]), Q, R,
                                                np.zeros((4, 4)))
@@ -204,7 +204,8 @@ def build(subject: Subject, dt_s: float, settings: dict, reference_rad: np.ndarr
 def describe(subject: Subject, settings: dict, theta_rad: float, subject_path) -> dict:
     """Return what the DCA uses at set point ``theta_rad`` (``fesrun controller show dca``), JSON-ready."""
     _check_model(subject)
-    p = np.concatenate((parameter_vector(subject), (subject.motor.torque_limit_Nm,)))
+    p = np.concatenate((parameter_vector(subject, grid_step_s=solver_options(settings).h_s),
+                        (subject.motor.torque_limit_Nm,)))
     lin = linearize(p, theta_rad, settings, subject.motor.torque_limit_Nm)
     eq = lin["equilibrium"]
     return {"at_deg": math.degrees(theta_rad), "state_names": ["theta", "theta_dot", "activation", "fitness"],

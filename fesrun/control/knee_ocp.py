@@ -37,13 +37,27 @@ TAU_D, MU_CONST = N_LEG, N_LEG + 1
 N_PARAMS = N_LEG + 2
 
 
-def parameter_vector(subject: Subject, tau_d_Nm: float = 0.0, fitness: float = 1.0) -> np.ndarray:
+HEUN_STEPS_PER_TA = 1.5
+r"""The prediction's activation time constant is at least the horizon's grid step over this.
+
+Heun's method on the lag :math:`\dot a = (u - a)/T_a` multiplies the error by :math:`1 - z + z^2/2`
+per step, :math:`z = h/T_a`: beyond :math:`z = 2` it grows, and the prediction (and the solve) goes to
+NaN. An identified ``Ta`` below ``h / 1.5`` (6.7 ms on 51 points over 0.5 s; a fit at its 3 ms floor
+does this) is predicted as ``h / 1.5``: a lag shorter than the grid step is one the controller
+can't act on anyway. The muscle estimator keeps the identified ``Ta`` (it is exact at any step).
+"""
+
+
+def parameter_vector(subject: Subject, tau_d_Nm: float = 0.0, fitness: float = 1.0,
+                     grid_step_s: float = 0.0) -> np.ndarray:
     """Return the prediction models' parameter vector for a subject file's fitted parameters.
 
     The leg's vector (:func:`fesrun.models.core.leg_vector`; the fitness never moves without a
-    fatigue model), the input-disturbance torque ``tau_d_Nm`` and KNEE3's constant fitness.
+    fatigue model; ``Ta`` at least ``grid_step_s / 1.5``, :data:`HEUN_STEPS_PER_TA`), the
+    input-disturbance torque ``tau_d_Nm`` and KNEE3's constant fitness.
     """
-    return np.concatenate((core.leg_vector(subject.knee, subject.Ta, subject.fatigue), (tau_d_Nm, fitness)))
+    Ta = max(subject.Ta, grid_step_s / HEUN_STEPS_PER_TA)
+    return np.concatenate((core.leg_vector(subject.knee, Ta, subject.fatigue), (tau_d_Nm, fitness)))
 
 
 @nb.njit(inline="always")

@@ -145,7 +145,7 @@ def linearize(subject: Subject, settings: dict, theta_rad: float, fitness: float
     model = KNEE4 if settings["formulation"] == FATIGUE else KNEE3
     mu = fitness if settings["formulation"] == FATIGUE else 1.0
     eq = equilibrium(subject.knee, theta_rad, mu, tau_d_Nm)
-    p = parameter_vector(subject, tau_d_Nm, mu)
+    p = parameter_vector(subject, tau_d_Nm, mu, solver_options(settings).h_s)
     x_des = np.array([theta_rad, 0.0, eq.activation] + ([mu] if model is KNEE4 else []))
     A, B = jacobians_at(model, x_des, eq.u, p)
     Q, R = weights(settings)
@@ -248,7 +248,7 @@ class NMPCController:
         self.muscle = MuscleEstimator(dt_s, subject.Ta, subject.fatigue)
         self.observer = DisturbanceObserver(self.knee, dt_s, settings["observer_bandwidth_rad_s"])
         self.velocity = VelocityFilter(dt_s, settings["velocity_cutoff_Hz"])
-        self.p = parameter_vector(subject)              # KNEE3's constant fitness stays 1: chapter 4's fresh muscle
+        self.p = parameter_vector(subject, grid_step_s=options.h_s)   # KNEE3's constant fitness stays 1: a fresh muscle
         self._x0 = np.zeros(self.model.nx)
         self._x_des = np.zeros((1, self.model.nx))      # one row: the solver's constant target, taken as it is
         self.estimate_names = ("velocity_rad_s", "activation", "fitness", "disturbance_Nm", "u_des",
