@@ -9,6 +9,8 @@ virtual participant can stand in for a person::
     activation: {Ta}
     stimulation: {threshold_mA, saturation_mA, frequency_Hz, pulse_width_us, max_mA}
     fatigue: {T_f, T_r, mu_min}
+    muscle: {model: exp_tanh, c1, c2, c3, c4, c5}   # section 5.1's curves instead of knee.c0..c4 (chapter 5)
+    motor: {torque_constant_Nm_per_A, max_current_A, max_torque_Nm}   # a hybrid rig's knee motor
     identification: {...}      # identified subjects: where each parameter group came from
 
 Units (names as in the source's Table 2.1 / 3.1): alpha 1/(kg m^2), beta 1/s^2, angles rad,
@@ -366,7 +368,8 @@ def subject_to_dict(subject: Subject) -> dict:
 _HEADER = """\
 # fesrun subject file (format: fesrun.io.subjects). Units: alpha 1/(kg m^2), beta 1/s^2, theta_eq and
 # phi0 rad, d1 d3 d5 c0 N m, c1 N m/rad, c2 N m/rad^2, d2 N m s/rad, d4 d6 1/rad, c3 s/rad,
-# Ta T_f T_r s, currents mA. Angles: phi = pi/2 - theta - theta_eq (anatomical, 0 = full extension).
+# Ta T_f T_r s, currents mA; muscle (section 5.1): c1 N m, c2 rad, c3 rad^2, c5 s/rad; motor: N m/A, A, N m.
+# Angles: phi = pi/2 - theta - theta_eq (anatomical, 0 = full extension).
 """
 
 
