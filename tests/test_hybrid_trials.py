@@ -208,3 +208,19 @@ def test_each_hybrid_protocol_runs_with_fes_only_nmpc_switching_and_dca(tmp_path
     assert np.isfinite(outcome.metrics["ssrms_deg"]) and np.all(np.isfinite(c["theta_deg"]))
     motor = c.get("knee_motor_applied_Nm")
     assert (motor is None) == (controller == "nmpc")          # the FES-only NMPC leaves the motor alone
+
+
+def test_identifying_a_chapter_5_subject_replaces_its_muscle_model_and_keeps_its_motor(tmp_path):
+    """SCI2's file (section 5.1's curves, no activation section) identified with chapter 2's protocol: the fitted
+    torque-length parabola and activation replace the muscle section; the motor section (not physiology) stays."""
+    from fesrun.experiments.identify import prepare_identify, run_identify
+    from fesrun.protocol.schema import builtin_protocol
+    subjects = exact(tmp_path, "SCI2")
+    outcome = run_identify(prepare_identify("SCI2", protocol_path=builtin_protocol("identify"),
+                                            plant_path=find_virtual_subject("SCI2"), seed=11, subjects_dir=subjects,
+                                            results_dir=tmp_path / "results"))
+    written = load_subject(subjects / "SCI2.yaml")
+    assert written.knee.exp_tanh is None and math.isfinite(written.knee.c0) and written.Ta > 0.0
+    assert written.motor == load_subject(find_virtual_subject("SCI2")).motor
+    assert "muscle:" not in (subjects / "SCI2.yaml").read_text()
+    assert any(change.where == "muscle" for change in outcome.changes)

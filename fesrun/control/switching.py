@@ -35,7 +35,8 @@ the discrete loop is stable at any sample rate and does not chatter. The plant i
 finely and separately by the rig (RK4 at ``substep_s`` <= 1 ms on the simulated rig); within a
 sample the controller holds its command, so the plant's steps need not resolve the 589 rad/s of
 the continuous loop. While the active actuator saturates, :math:`e_0` is held (conditional
-integration), so the integral does not wind up.
+integration), so the integral does not wind up; it is held too while the motor's safety layer holds back
+the last command (the run's ceiling, the device's and the person's, may be below the subject file's).
 """
 
 from __future__ import annotations
@@ -64,8 +65,9 @@ KEYS = {"switching": [
     Key("k3", "number", default=59.6, lo=0.0, hi=1e4, help="VGSTA gain k3 (Table 5.2: 59.6; 0: the plain super-twisting)"),
     Key("to_motor_below", "number", default=0.5, lo=0.0, hi=1.0,
         help="estimated fitness below which the motor takes over (section 5.4: 0.5)"),
-    Key("to_fes_at", "number", default=0.9, lo=0.0, hi=1.0,
-        help="estimated fitness at which FES takes over again (section 5.4: 0.9)"),
+    Key("to_fes_at", "number", default=0.9, lo=0.0, hi=0.99,
+        help="estimated fitness at which FES takes over again (section 5.4: 0.9; below 1, which recovery only "
+             "approaches)"),
     Key("observer_bandwidth_rad_s", "number", default=10.0, lo=0.5, hi=200.0,
         help="bandwidth of the velocity (and disturbance) observer, rad/s"),
 ]}
@@ -138,6 +140,7 @@ class SwitchingController:
         self.observer.reset(theta_rad)
         self.mode = FES
         self.e0 = 0.0
+        self._last_motor_Nm = 0.0
         self._est = (0.0, 0.0, 1.0, float(FES), 0.0, 0.0, 0.0)
 
     def _switch(self, mu: float) -> None:
@@ -161,6 +164,9 @@ class SwitchingController:
         u3, e0_next, _ = implicit_sta_step(s, self.e0, h, self.k1, self.k2, self.k3)
         u2 = -self.alpha * e2 + u3                                               # eq. 5.17
         torque = linearizing_torque(theta_rad, velocity, reference.theta_ddot_rad_s2 - u2, self.p)   # eq. 5.14
+        # the rig's limits may be below the subject file's (the run's motor ceiling, the stimulation slew):
+        # a last command the rig did not apply counts as saturation too
+        held_back = abs(applied[MOTOR_NAME] - self._last_motor_Nm) > 1e-2 * max(1.0, abs(self._last_motor_Nm))
         if self.mode == FES:
             gain = input_gain(theta_rad, velocity, mu, FES, 0.0, self.p)
             wanted = torque / gain if gain > MIN_GAIN_NM else (math.inf if torque > 0.0 else 0.0)
@@ -169,8 +175,9 @@ class SwitchingController:
             command = {STIM_NAME: stim, MOTOR_NAME: 0.0}
         else:
             motor = min(max(torque, -self.motor_limit_Nm), self.motor_limit_Nm)
-            saturated = motor != torque
+            saturated = motor != torque or held_back
             command = {STIM_NAME: 0.0, MOTOR_NAME: motor}
+        self._last_motor_Nm = command[MOTOR_NAME]
         if not saturated:
             self.e0 = e0_next                    # (conditional integration: no wind-up while saturated)
         self._est = (velocity, a, mu, float(self.mode), s, self.e0, torque)

@@ -294,14 +294,28 @@ def run_trial(prepared: PreparedTrial, realtime: bool = False, progress: Progres
                         result.simulated)
 
 
+def _finite_or_none(value):
+    """``value`` with every non-finite float (NaN, infinities: no figure) made None, so that it is valid JSON."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _finite_or_none(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite_or_none(v) for v in value]
+    return value
+
+
 def json_summary(outcome: TrialOutcome) -> dict:
-    """Return the ``--json`` object of a trial (``rms_deg``, ``ssrms_deg``, ``control_ms``, ``deadlines``...)."""
+    """Return the ``--json`` object of a trial (``rms_deg``, ``ssrms_deg``, ``control_ms``, ``deadlines``...).
+
+    A figure that can't be had (``motor_energy_J`` without a winding resistance, say) is ``null``.
+    """
     p = outcome.prepared
-    return {"subject": p.subject.id, "controller": p.controller, "protocol": p.protocol.name,
+    return _finite_or_none({"subject": p.subject.id, "controller": p.controller, "protocol": p.protocol.name,
             "results_file": str(outcome.results_path), "seed": p.seed,
             "plant": p.plant.id if p.plant is not None else None, "simulated": outcome.simulated,
             **outcome.metrics, "deadlines": outcome.deadlines, "settings": p.settings, "steps": outcome.step_metrics,
-            "clamp_counts": outcome.clamp_counts, "warnings": outcome.warnings}
+            "clamp_counts": outcome.clamp_counts, "warnings": outcome.warnings})
 
 
 def describe_controller(controller: str, subject_id: str, at_deg: float = 40.0, protocol_path: str | Path | None = None,

@@ -109,11 +109,14 @@ class Identification:
         b = self.base
         if b is None:
             return
+        chapter2 = b.knee is not None and b.knee.exp_tanh is None
         if b.knee is not None:
             k = b.knee
-            self.values.update(mgl=k.mgl, d1=k.d1, phi0=k.phi0, d3=k.d3, d4=k.d4, d5=k.d5, d6=k.d6, c0=k.c0,
-                               c1=k.c1, c2=k.c2, alpha=k.alpha, d2=k.d2, c3=k.c3)
-        if b.Ta is not None:
+            self.values.update(mgl=k.mgl, d1=k.d1, phi0=k.phi0, d3=k.d3, d4=k.d4, d5=k.d5, d6=k.d6, alpha=k.alpha,
+                               d2=k.d2)
+            if chapter2:            # (section 5.1's curves are not chapter 2's: the session fits c0..c3 anew)
+                self.values.update(c0=k.c0, c1=k.c1, c2=k.c2, c3=k.c3)
+        if b.Ta is not None and (chapter2 or b.knee is None) and b.Ta > 0.0:
             self.values["Ta"] = b.Ta
         if b.stimulation.threshold_mA is not None and b.stimulation.saturation_mA is not None:
             self.values.update(threshold_mA=b.stimulation.threshold_mA, saturation_mA=b.stimulation.saturation_mA)

@@ -158,6 +158,10 @@ def update_subject_file(path: str | Path, fitted: Subject, base: Subject | None,
     merged = deepcopy(subject_to_dict(theirs))
     for section, name in changed:
         merged.setdefault(section, {})[name] = o[(section, name)]
+    replaced_muscle = "muscle" in merged and any(p in changed for p in (("knee", "c0"), ("knee", "c1"), ("knee", "c2")))
+    if replaced_muscle:
+        # the session fitted chapter 2's torque-length curve: it replaces section 5.1's muscle (one muscle model)
+        del merged["muscle"]
     merged["identification"] = _merged_identification(theirs.identification, fitted.identification)
     try:        # the merged file must be valid as a whole; read as it will be written (its warnings' lines)
         subject = load_subject(path, require_model=False,
@@ -168,4 +172,6 @@ def update_subject_file(path: str | Path, fitted: Subject, base: Subject | None,
                               f"{kept}") from None
     save_subject(subject, path, history_dir)
     changes = [Change(_where(p), t.get(p), o.get(p)) for p in changed if t.get(p) != o.get(p)]
+    if replaced_muscle:
+        changes.append(Change("muscle", "section 5.1's exp_tanh curves", "chapter 2's (knee.c0..c3, fitted)"))
     return SubjectUpdate(path, subject, changes)

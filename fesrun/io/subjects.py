@@ -258,6 +258,8 @@ def _subject_from_document(doc: Document, require_model: bool) -> Subject:
     given = {section: top[section] for section in MODEL_SECTIONS if top[section] is not None}
     given.setdefault("stimulation", {})          # its pulse train has defaults; max_mA is required
     exp_tanh = "muscle" in given
+    if exp_tanh and "knee" not in given:
+        doc.fail(("muscle",), "muscle: section 5.1's curves belong to a knee; give the knee section too")
     sections = dict(MODEL_SECTIONS)
     if exp_tanh:                                 # section 5.1's curves replace chapter 2's
         sections["knee"] = [replace(k, required=False) if k.name in _CHAPTER2_MUSCLE else k for k in KNEE_KEYS]

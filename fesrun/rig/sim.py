@@ -166,6 +166,10 @@ class SimPlant:
         h = span / m
         if self.locked:
             core.rk4_muscle(self._x, self.u, h, m, self.params.vector)
+            lag = self.motor.current_time_constant_s if self.motor is not None else 0.0
+            if lag > 0.0:           # (the drive's current loop runs whether the arm is held or not)
+                command = self.motor_command_A
+                self.motor_current_A = command + (self.motor_current_A - command) * math.exp(-span / lag)
             self.t = t_s
             self._apply_arm(t_s)
         else:

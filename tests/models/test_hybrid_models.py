@@ -141,6 +141,28 @@ def test_a_chapter_5_subject_file_reads_back_and_refuses_two_muscle_models(tmp_p
         load_subject(tmp_path / "x.yaml", text=bad)
 
 
+def test_a_muscle_section_without_a_knee_is_refused(tmp_path):
+    text = "id: X\nmuscle: {model: exp_tanh, c1: 248.7, c2: 1.382, c3: 0.82, c4: 0.587, c5: 1.105}\n" \
+           "stimulation: {max_mA: 80}\n"
+    with pytest.raises(SubjectFileError, match=r"x.yaml:2: muscle: section 5.1's curves belong to a knee"):
+        load_subject(tmp_path / "x.yaml", require_model=False, text=text)
+
+
+def test_the_simulated_motors_current_loop_runs_while_the_arm_is_locked_too():
+    config = SimRigConfig(motor=SimMotorConfig(current_time_constant_s=0.05))
+    rig = make_sim_rig(SCI1, config, StimulationLimits(60.0, 2000.0), seed=1, person_motor=SCI1.motor)
+    rig.fixture.lock(1.0)
+    rig.start(35.0, 400.0)
+    motor = rig.actuators["knee_motor"]
+    motor.send(0.3)                                          # (the first command starts the slew limit's clock)
+    rig.clock.wait_until(0.01)
+    assert motor.send(0.3) == pytest.approx(0.3)             # 0.05 A, within one sample's slew
+    start = rig.plant.motor_current_A
+    rig.clock.wait_until(0.06)
+    assert rig.plant.motor_current_A == pytest.approx(0.05 - (0.05 - start) * math.exp(-1.0), rel=1e-6)
+    assert rig.plant.motor_current_A > 0.03
+
+
 def test_the_simulated_motor_follows_its_current_loop_and_holds_the_leg_where_its_torque_balances():
     config = SimRigConfig(motor=SimMotorConfig(current_time_constant_s=0.02))
     rig = make_sim_rig(SCI1, config, StimulationLimits(60.0, 2000.0), seed=1, person_motor=SCI1.motor)

@@ -183,3 +183,6 @@ def test_a_dca_trial_drives_the_board_motor_and_the_stimulator_through_the_drive
     assert np.asarray(cols["applied_mA"], float).max() > 0.0
     assert abs(outcome.metrics["ssrms_deg"]) < 10.0                 # it holds near 40 deg
     assert math.isnan(outcome.metrics["motor_energy_J"])            # the rig file gives no winding resistance
+    import json
+    from fesrun.experiments.trial import json_summary
+    assert json.loads(json.dumps(json_summary(outcome), allow_nan=False))["motor_energy_J"] is None   # valid JSON
