@@ -186,8 +186,8 @@ class DCAController:
 
 def _check_model(subject: Subject) -> None:
     """The DCA predicts with activation, fatigue and the motor: refuse a subject file without one of them."""
-    missing = [what for what, ok in (("a fatigue model (fatigue)", subject.fatigue is not None),
-                                     ("a knee motor (motor)", subject.motor is not None),
+    missing = [what for what, ok in (("fatigue model (a fatigue section)", subject.fatigue is not None),
+                                     ("knee motor (a motor section)", subject.motor is not None),
                                      ("activation dynamics (activation.Ta > 0)", bool(subject.Ta)))
                if not ok]
     if missing:

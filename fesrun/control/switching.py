@@ -191,8 +191,8 @@ class SwitchingController:
 
 
 def _check_model(subject: Subject, settings: dict) -> None:
-    missing = [what for what, ok in (("a fatigue model (fatigue)", subject.fatigue is not None),
-                                     ("a knee motor (motor)", subject.motor is not None)) if not ok]
+    missing = [what for what, ok in (("fatigue model (a fatigue section)", subject.fatigue is not None),
+                                     ("knee motor (a motor section)", subject.motor is not None)) if not ok]
     if missing:
         raise InputError(f"subject {subject.id} has no {' and no '.join(missing)}, which the switching controller "
                          f"needs (it switches on the estimated fatigue, eq. 5.7-5.10)")

@@ -52,5 +52,5 @@ def test_a_subject_without_a_motor_is_refused():
     subject = load_subject(find_virtual_subject("P1"))
     for name in ("switching", "dca"):
         spec = CONTROLLERS[name]
-        with pytest.raises(InputError, match=r"knee motor \(motor\)"):
+        with pytest.raises(InputError, match=r"has no knee motor \(a motor section\)"):
             spec.build(subject, 0.01, {k.name: k.default for k in spec.keys})
