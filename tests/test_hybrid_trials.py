@@ -224,3 +224,13 @@ def test_identifying_a_chapter_5_subject_replaces_its_muscle_model_and_keeps_its
     assert written.motor == load_subject(find_virtual_subject("SCI2")).motor
     assert "muscle:" not in (subjects / "SCI2.yaml").read_text()
     assert any(change.where == "muscle" for change in outcome.changes)
+
+
+def test_dca_leaves_the_resting_leg_alone_before_the_set_point(sci1_regulation):
+    """The solver's warm start is no torque and no stimulation (its box's corner would be the motor's full
+    flexion torque): while the set point is the rest, neither actuator does anything to speak of."""
+    (_, c), _ = sci1_regulation
+    t = c["t_s"] - c["t_s"][0]
+    rest = t < 2.0
+    assert np.max(np.abs(c["knee_motor_applied_Nm"][rest])) < 1.0
+    assert np.max(c["u_command"][rest]) < 0.05

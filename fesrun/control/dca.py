@@ -141,7 +141,7 @@ class DCAController:
         self.muscle.reset()
         self.observer.reset(theta_rad)
         self.velocity.reset(theta_rad)
-        self.solver.reset()
+        self.solver.reset(np.zeros(2))     # no torque, no stimulation (the box's lower corner would be -limit N m)
         self.unheld = []
         self._est = (0.0,) * len(self.estimate_names)
 
