@@ -19,6 +19,9 @@ class SimMotorConfig:
         Knee torque per ampere, gearing included (Table 5.1's K_m = 6 N m/A), N m/A.
     max_current_A : float
         The drive's highest current, A.
+    max_torque_Nm : float
+        The device's highest knee torque (gearbox, attachment), N m: it lowers the current ceiling
+        to ``max_torque_Nm / torque_constant_Nm_per_A``.
     slew_A_per_s : float
         Fastest change of the commanded current, A/s.
     current_time_constant_s : float
@@ -33,6 +36,7 @@ class SimMotorConfig:
 
     torque_constant_Nm_per_A: float = 6.0
     max_current_A: float = 10.0
+    max_torque_Nm: float = 60.0
     slew_A_per_s: float = 500.0
     current_time_constant_s: float = 0.0
     coulomb_friction_Nm: float = 0.0
@@ -46,6 +50,8 @@ SIM_MOTOR_KEYS = (
         hi=1000.0, help="knee torque per ampere, gearing included, N m/A (Table 5.1: 6)"),
     Key("max_current_A", "number", default=_MOTOR.max_current_A, lo=0.0, hi=100.0,
         help="the drive's highest current, A"),
+    Key("max_torque_Nm", "number", default=_MOTOR.max_torque_Nm, lo=0.0, hi=1000.0,
+        help="the device's highest knee torque (gearbox, attachment), N m"),
     Key("slew_A_per_s", "number", default=_MOTOR.slew_A_per_s, lo=0.001, hi=1e6,
         help="fastest change of the current, A/s"),
     Key("current_time_constant_s", "number", default=_MOTOR.current_time_constant_s, lo=0.0, hi=1.0,
@@ -175,7 +181,7 @@ SIM_RIG_KEYS = (
     ),
     Key("channels", "int", default=_DEFAULT.channels, lo=1, hi=8, help="stimulator channels"),
     Key("motor", "mapping", default=None,
-        help="the knee motor: torque_constant_Nm_per_A, max_current_A, slew_A_per_s, current_time_constant_s, "
+        help="the knee motor: torque_constant_Nm_per_A, max_current_A, max_torque_Nm, slew_A_per_s, current_time_constant_s, "
              "coulomb_friction_Nm, viscous_friction_Nm_s_per_rad, winding_resistance_ohm (defaults otherwise)"),
 )
 

@@ -59,6 +59,8 @@ MOTOR_KEYS = (
         help="knee torque per ampere, gearing included, N m/A (positive current extends the knee)"),
     Key("max_current_A", "number", required=True, lo=0.0, lo_open=True, hi=32.767,
         help="the drive's highest current magnitude, A (the board's command is signed 16-bit mA)"),
+    Key("max_torque_Nm", "number", default=None, lo=0.0, hi=1000.0,
+        help="the device's highest knee torque (gearbox, attachment), N m: lowers the current ceiling"),
     Key("slew_A_per_s", "number", default=100.0, lo=0.001, hi=1e6, help="fastest change of the current, A/s"),
     Key("winding_resistance_ohm", "number", default=None, lo=0.0, hi=1000.0,
         help="the motor's winding resistance, ohm (from its data sheet): the trial's motor energy"),
@@ -133,7 +135,10 @@ def make_serial_description(doc, values: dict) -> SerialRigConfig:
     if motor is not None:
         motor = check_mapping(doc, ("motor",), motor, list(MOTOR_KEYS))
         resistance = motor["winding_resistance_ohm"]
-        motor = MotorLimits(motor["torque_constant_Nm_per_A"], motor["max_current_A"], motor["slew_A_per_s"],
+        ceiling = motor["max_current_A"]
+        if motor["max_torque_Nm"] is not None:
+            ceiling = min(ceiling, motor["max_torque_Nm"] / motor["torque_constant_Nm_per_A"])
+        motor = MotorLimits(motor["torque_constant_Nm_per_A"], ceiling, motor["slew_A_per_s"],
                             math.nan if resistance is None else resistance)
     experimenter = values["experimenter"]
     if experimenter is not None:

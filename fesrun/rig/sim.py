@@ -388,8 +388,8 @@ def make_sim_rig(plant_subject: Subject, config: SimRigConfig, limits: Stimulati
     device = SimStimulator(plant, config.quadriceps_channel, config.current_resolution_mA, config.channels)
     stimulator = SafeStimulator(device, limits, clock)
     plant.motor = m = config.motor
-    motor_limits = MotorLimits(m.torque_constant_Nm_per_A, m.max_current_A, m.slew_A_per_s,
-                               m.winding_resistance_ohm).for_person(person_motor)
+    motor_limits = MotorLimits(m.torque_constant_Nm_per_A, min(m.max_current_A, m.max_torque_Nm / m.torque_constant_Nm_per_A),
+                               m.slew_A_per_s, m.winding_resistance_ohm).for_person(person_motor)
     actuators = {name: StimulationChannel(name, stimulator, channel) for name, channel in config.actuators.items()
                  if name != KNEE_MOTOR.name}
     actuators[KNEE_MOTOR.name] = SafeMotor(SimMotorDrive(plant), motor_limits, clock)

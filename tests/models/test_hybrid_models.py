@@ -183,3 +183,11 @@ def test_the_simulated_motor_follows_its_current_loop_and_holds_the_leg_where_it
     assert passive - k.beta / k.alpha * math.cos(phi) + 18.0 == pytest.approx(0.0, abs=1e-3)
     rig.stop()
     assert plant.motor_current_A == 0.0
+
+
+def test_the_rigs_own_torque_limit_lowers_the_motors_ceiling_as_the_persons_does():
+    config = SimRigConfig(motor=SimMotorConfig(max_current_A=10.0, max_torque_Nm=12.0))   # 2 A at 6 N m/A
+    rig = make_sim_rig(SCI1, config, StimulationLimits(60.0, 2000.0), seed=1, person_motor=SCI1.motor)
+    assert rig.actuators["knee_motor"].limits.max_current_A == pytest.approx(2.0)
+    rig = make_sim_rig(SCI1, SimRigConfig(), StimulationLimits(60.0, 2000.0), seed=1, person_motor=SCI1.motor)
+    assert rig.actuators["knee_motor"].limits.max_current_A == pytest.approx(min(8.0, 40.0 / 6.0))   # the person's

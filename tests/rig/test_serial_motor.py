@@ -186,3 +186,12 @@ def test_a_dca_trial_drives_the_board_motor_and_the_stimulator_through_the_drive
     import json
     from fesrun.experiments.trial import json_summary
     assert json.loads(json.dumps(json_summary(outcome), allow_nan=False))["motor_energy_J"] is None   # valid JSON
+
+
+def test_a_rig_files_motor_torque_limit_lowers_its_current_ceiling(tmp_path):
+    from pathlib import Path
+    text = (Path(__file__).resolve().parents[2] / "rigs" / "rehastim2-motor.yaml").read_text()
+    text = text.replace("  slew_A_per_s: 100", "  slew_A_per_s: 100\n  max_torque_Nm: 10")
+    (tmp_path / "rig.yaml").write_text(text)
+    motor = load_rig_description(tmp_path / "rig.yaml").motor
+    assert motor.max_current_A == pytest.approx(5.0) and motor.torque_constant_Nm_per_A == 2.0   # 10 N m at 2 N m/A
