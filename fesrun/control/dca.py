@@ -170,6 +170,8 @@ class DCAController:
         start = time.perf_counter()
         stats = self.solver.solve(x0, p, self._x_des, self._u_des)
         motor, stim = self.solver.U[0].tolist()
+        if not (math.isfinite(motor) and math.isfinite(stim)):
+            self.solver.reset(np.zeros(2))       # a solve that left the numbers: start the next one afresh
         self.solver.shift(self.dt_s)
         solve_ms = (time.perf_counter() - start) * 1e3
         self._est = (velocity, a, mu, tau_d, eq.activation, eq.motor_Nm, solve_ms, float(stats.iterations), stats.cost)

@@ -123,7 +123,6 @@ class SwitchingController:
         self.subject, self.dt_s, self.settings = subject, dt_s, dict(settings)
         self.alpha, self.k1, self.k2, self.k3 = (settings[k] for k in ("alpha", "k1", "k2", "k3"))
         self.to_motor_below, self.to_fes_at = settings["to_motor_below"], settings["to_fes_at"]
-        self.torque_constant = subject.motor.torque_constant_Nm_per_A
         self.motor_limit_Nm = subject.motor.torque_limit_Nm
         self.p = subject.knee.vector
         self.muscle = MuscleEstimator(dt_s, subject.Ta, subject.fatigue)
@@ -164,8 +163,10 @@ class SwitchingController:
         u3, e0_next, _ = implicit_sta_step(s, self.e0, h, self.k1, self.k2, self.k3)
         u2 = -self.alpha * e2 + u3                                               # eq. 5.17
         torque = linearizing_torque(theta_rad, velocity, reference.theta_ddot_rad_s2 - u2, self.p)   # eq. 5.14
-        # the rig's limits may be below the subject file's (the run's motor ceiling, the stimulation slew):
-        # a last command the rig did not apply counts as saturation too
+        if not math.isfinite(torque):            # (a state the model can't linearise: ask nothing this sample)
+            torque = 0.0
+        # the run's motor ceiling (the device's and the person's) may be below the subject file's: a last
+        # motor command the rig did not apply counts as saturation too
         held_back = abs(applied[MOTOR_NAME] - self._last_motor_Nm) > 1e-2 * max(1.0, abs(self._last_motor_Nm))
         if self.mode == FES:
             gain = input_gain(theta_rad, velocity, mu, FES, 0.0, self.p)
