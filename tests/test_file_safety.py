@@ -136,3 +136,26 @@ def test_the_lock_goes_only_with_its_last_hold_in_this_process(tmp_path):
     assert try_from_another_process(tmp_path) == "busy"
     outer.release()
     assert try_from_another_process(tmp_path) == "free"
+
+
+def test_a_command_refused_just_as_the_holder_locks_still_names_it(tmp_path):
+    """Two commands started together: the loser may look before the winner has written who it is; it waits for
+    the note (tests/redteam: two identifications at once) instead of saying "another fesrun process"."""
+    import fcntl
+    import json
+    import threading
+    folder = tmp_path / ".locks"
+    folder.mkdir()
+    fd = os.open(folder / "P9.lock", os.O_RDWR | os.O_CREAT, 0o644)
+    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)              # the winner has locked, and not yet written
+
+    def write_note():
+        os.pwrite(fd, json.dumps({"command": "fesrun identify P9", "pid": 1, "host": "h", "since": "now"}).encode(), 0)
+    timer = threading.Timer(0.1, write_note)
+    timer.start()
+    try:
+        with pytest.raises(SubjectBusy, match=r"in use by `fesrun identify P9` \(pid 1 on h"):
+            lock_subject(tmp_path, "P9")
+    finally:
+        timer.join()
+        os.close(fd)

@@ -18,6 +18,7 @@ import os
 import shlex
 import socket
 import sys
+import time
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
@@ -56,13 +57,22 @@ def command_line() -> str:
     return shlex.join([name, *sys.argv[1:]])
 
 
+HOLDER_NOTE_WAIT_s = 0.5      # how long a refused command waits for a holder that has just locked to write its note
+
+
 def _holder_text(fd: int) -> str:
-    try:
-        raw = os.pread(fd, 4096, 0).decode("utf-8", "replace")
-        info = json.loads(raw)
-        return (f"`{info['command']}` (pid {info['pid']} on {info['host']}, since {info['since']})")
-    except (OSError, ValueError, KeyError, TypeError):
-        return "another fesrun process"
+    """Who holds the lock, from its note. A holder writes the note just after it locks: a command refused in
+    between (two started together) reads again for up to :data:`HOLDER_NOTE_WAIT_s` before it says less."""
+    deadline = time.monotonic() + HOLDER_NOTE_WAIT_s
+    while True:
+        try:
+            raw = os.pread(fd, 4096, 0).decode("utf-8", "replace")
+            info = json.loads(raw)
+            return (f"`{info['command']}` (pid {info['pid']} on {info['host']}, since {info['since']})")
+        except (OSError, ValueError, KeyError, TypeError):
+            if time.monotonic() >= deadline:
+                return "another fesrun process"
+            time.sleep(0.01)
 
 
 def _open_lock_file(folder: Path, path: Path, subject_id: str) -> int:
