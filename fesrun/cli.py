@@ -248,7 +248,9 @@ def refit(
 
 
 @protocol_app.command("check", help=(
-    "Validate a protocol and print its dry run (steps, duration, peak current); nothing runs.\n\n"
+    "Validate a protocol and print its dry run (steps, duration, peak current); nothing runs. A study file "
+    "(protocols/studies/: conditions, protocol, repetitions, legs, order, metrics, comparisons) is checked with its "
+    "protocol, and its design printed.\n\n"
     "Every problem is reported as FILE:LINE: message, with exit code 2."))
 def protocol_check(
     file: Annotated[Path, typer.Argument(help="Protocol YAML file to check.")],
@@ -258,11 +260,36 @@ def protocol_check(
 ) -> None:
     """Validate a protocol and print its dry run; nothing runs."""
     from .experiments.identify import check_protocol
+    from .protocol.study import is_study_file
+    if is_study_file(file):
+        _check_study(file)
+        return
     protocol, summary = check_protocol(file, subject)
     console.print("[green]ok[/]: " + escape(f"{file} -- protocol '{protocol.name}', {len(protocol.steps)} steps, "
                                             f"{protocol.sample_rate_Hz:g} Hz"))
     console.print(summary_table(summary))
     console.print(escape(f"total duration {format_duration(summary.duration_s)}; peak current {summary.peak_text}"))
+
+
+def _check_study(file: Path) -> None:
+    """``protocol check`` of a study file: its design, and the protocol its trials run."""
+    from .protocol.plans import summarize
+    from .protocol.study import load_study, trial_order
+    study = load_study(file)
+    summary = summarize(study.protocol)
+    conditions = ", ".join(f"{c.name} ({c.controller}{', ' + str(c.settings) if c.settings else ''})"
+                           for c in study.conditions)
+    trials = len(study.conditions) * study.repetitions
+    console.print("[green]ok[/]: " + escape(f"{file} -- study '{study.name}': {conditions}"))
+    console.print(escape(f"protocol {study.protocol.name} ({study.protocol.path}, {format_duration(summary.duration_s)} "
+                         f"a trial); {study.repetitions} repetition(s) per leg and condition on {', '.join(study.legs)}: "
+                         f"{trials} trials per leg, {study.order} order, {format_duration(study.rest_between_s)} rest "
+                         f"between trials"))
+    console.print(escape(f"first participant, {study.legs[0]}: " + ", ".join(f"{c} {r}" for c, r in
+                                                                             trial_order(study, 0, study.legs[0]))))
+    pairs = "; ".join(f"{a} vs {b}" for a, b in study.comparisons)
+    console.print(escape(f"compares {pairs} on {', '.join(study.metrics)} (per-leg means; test {study.test}, alpha "
+                         f"{study.alpha:g}, correction {study.correction})"))
 
 
 @protocol_app.command("kinds", help=(

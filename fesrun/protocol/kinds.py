@@ -98,6 +98,8 @@ class StepKind:
         ``metrics(record, plan, calibration, earlier) -> dict``: a trial's figures of the step
         (``earlier``: the metrics of the steps before it, by step name).
     figures : tuple of StepFigure
+    metric_names : tuple of str
+        The figures its ``metrics`` always give, by name (what a study file may compare).
     closed_loop : bool
         A controller decides its current (the plan's ``reference`` says what to follow).
     by_hand : bool
@@ -121,6 +123,7 @@ class StepKind:
     fit: Callable[[Any, Any], list] | None = None
     metrics: Callable[["StepRecord", "StepPlan", Any, dict], dict] | None = None
     figures: tuple[StepFigure, ...] = ()
+    metric_names: tuple[str, ...] = ()
     closed_loop: bool = False
     by_hand: bool = False
 

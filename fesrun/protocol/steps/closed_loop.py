@@ -307,6 +307,8 @@ KIND = StepKind(
     summary="trial: the controller stimulates to follow a reference (set points or a sinusoid); the leg is free",
     keys=KEYS, phases=("control",), compile=compile_plan, experiments=frozenset({TRIAL}), check=check,
     metrics=metrics, closed_loop=True,
+    metric_names=("rms_deg", "ssrms_deg", "transient_rms_deg", "rms_current_mA", "max_error_deg", "mean_error_ss_deg",
+                  "final_fitness", "fitness_min"),
     figures=(StepFigure("tracking", 6.0, tracking_figure, applies=_is_tracking),
              StepFigure("regulation", 6.0, tracking_figure, applies=lambda step: not _is_tracking(step)),
              StepFigure("fitness", 4.2, fitness_figure),

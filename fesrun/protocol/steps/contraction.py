@@ -131,4 +131,5 @@ def figure(fig, session, step) -> bool:
 KIND = StepKind(
     name="contraction", source="4.3", summary="one isometric contraction at a locked angle (fatigue before/after a trial)",
     keys=KEYS, phases=("settle", "train"), compile=compile_plan, experiments=frozenset({TRIAL}),
-    check_in_protocol=check_in_protocol, metrics=metrics, figures=(StepFigure("contractions", 6.5, figure),))
+    check_in_protocol=check_in_protocol, metrics=metrics, figures=(StepFigure("contractions", 6.5, figure),),
+    metric_names=("peak_torque_Nm", "torque_time_integral_Nms", "ntti_s"))
