@@ -564,13 +564,109 @@ def rig_emulate(
             time.sleep(0.01)
 
 
+study_app = typer.Typer(help="Run a declared comparison study (protocols/studies/) participant by participant; "
+                             "see who has done what.", no_args_is_help=True)
+app.add_typer(study_app, name="study")
+
+
+@study_app.command("run", help=(
+    "Run the missing trials of SUBJECT's leg in STUDY, in the declared order, with the declared rests.\n\n"
+    "Each trial is an ordinary trial session (RESULTS/SUBJECT/<time>_trial-<controller>.h5) tagged with the study, "
+    "its version (sha256 of the study and its protocol), condition and repetition. Trials already complete are "
+    "skipped, so a stopped study resumes with the next missing one. On the simulated rig a rest is simulated time: "
+    "the virtual muscle recovers by its own model and the next trial starts from there; on a real rig fesrun waits "
+    "the rest and asks before each trial (stimulation is off meanwhile).\n\n"
+    "Exit codes: 0 done, 1 a trial stopped (its data kept; run the study again to go on), 2 bad input."))
+def study_run(
+    study: Annotated[Path, typer.Argument(help="The study file.")],
+    subject: Annotated[str, typer.Argument(help="Subject id; its fitted model is SUBJECTS/<SUBJECT>.yaml.")],
+    leg: Annotated[str, typer.Option(help="Which leg (one the study names, e.g. RL).")],
+    plant: Annotated[Optional[Path], typer.Option(help="Plant file of the virtual participant to simulate. "
+                                                       "Default: the virtual participant named SUBJECT.")] = None,
+    realtime: Realtime = False,
+    subjects: SubjectsDir = Path("subjects"),
+    results: ResultsDir = Path("results"),
+    rig: RigFile = None,
+) -> None:
+    """Run the missing trials of a participant's leg in a study."""
+    from .experiments.study import plan_study_run, run_study
+    from .protocol.study import load_study
+    loaded = load_study(study)
+    plan = plan_study_run(loaded, subject, leg, results)
+    console.print(escape(f"study {loaded.name}: {subject} {leg} (participant {plan.participant + 1}): "
+                         f"{len(plan.done)} of {len(plan.order)} trials complete, {len(plan.missing)} to run"))
+
+    def before(i, of, condition, repetition, rest_s):
+        if rest_s and not outcome_is_simulated[0]:
+            _rest_on_rig(rest_s)
+        console.print(escape(f"trial {i + 1} of {of}: {condition}, repetition {repetition}"
+                             + (f" (after {format_duration(rest_s)} of rest)" if rest_s else "")))
+
+    def after(outcome):
+        outcome_is_simulated[0] = outcome.prepared.rig.simulated
+        m = outcome.metrics
+        console.print(escape(f"  {outcome.results_path.name}: " + ", ".join(
+            f"{k} {m[k]:.4g}" for k in loaded.metrics if isinstance(m.get(k), float))))
+
+    outcome_is_simulated = [True]
+    with protocol_progress(console, 0.0) as progress:
+        run_study(study, subject, leg, subjects_dir=subjects, results_dir=results, rig_path=rig, plant_path=plant,
+                  realtime=realtime, before_trial=before, after_trial=after, progress=progress)
+    console.print(escape(f"{subject} {leg}: all {len(plan.order)} trials of study {loaded.name} complete"))
+
+
+def _rest_on_rig(rest_s: float) -> None:
+    """On a real rig: wait the declared rest (stimulation is off), then ask the experimenter to go on."""
+    import time
+    end = time.monotonic() + rest_s
+    while (left := end - time.monotonic()) > 0:
+        console.print(escape(f"rest: {format_duration(left)} left"), end="\r")
+        time.sleep(min(1.0, left))
+    typer.prompt("rest over; press Enter to start the next trial", default="", show_default=False)
+
+
+@study_app.command("status", help=(
+    "Show which trials of STUDY each participant and leg has done (complete) and which are missing."))
+def study_status_command(
+    study: Annotated[Path, typer.Argument(help="The study file.")],
+    results: ResultsDir = Path("results"),
+    json_out: Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")] = False,
+) -> None:
+    """Show who has done which trials of a study."""
+    import json
+    from rich.table import Table
+    from .experiments.study import study_status
+    status = study_status(study, results)
+    loaded = status["study"]
+    if json_out:
+        typer.echo(json.dumps({"study": loaded.name, "repetitions": loaded.repetitions, "table": status["table"],
+                               "aborted": status["aborted"]}))
+        return
+    table = Table(title=f"study {loaded.name}: {loaded.repetitions} repetition(s) per leg and condition",
+                  title_justify="left")
+    for name in ("participant", "leg", *[c.name for c in loaded.conditions], "missing"):
+        table.add_column(name)
+    for subject, legs in status["table"].items():
+        for leg, done in legs.items():
+            missing = sum(loaded.repetitions - len(reps) for reps in done.values())
+            table.add_row(subject, leg, *[f"{len(done[c.name])}/{loaded.repetitions}" for c in loaded.conditions],
+                          str(missing))
+    console.print(table)
+    if not status["table"]:
+        console.print("no trial of this study yet")
+    for path in status["aborted"]:
+        console.print(f"[yellow]stopped, to be run again:[/] {escape(path)}")
+
+
 report_app = typer.Typer(help="Statistics over trials, figures of sessions, exports to CSV and MATLAB.",
                          no_args_is_help=True)
 app.add_typer(report_app, name="report")
 
 
 @report_app.command("stats", help=(
-    "Compare two conditions (controllers) on one metric, paired by subject and leg.\n\n"
+    "Compare two conditions (controllers) on one metric, paired by subject and leg; or, given a STUDY file, run "
+    "every comparison it declares over the trials tagged with it (Holm-corrected where it asks; a figure each in "
+    "RESULTS/studies/<study>/).\n\n"
     "Collects the metric of every complete trial under RESULTS (or of the rows of --table FILE, a long-format CSV "
     "with columns subject, leg (optional), condition and one column per metric), averages repeated trials of a "
     "subject, leg and condition (the source averaged five per leg), tests each condition with Shapiro-Wilk, and "
@@ -579,10 +675,13 @@ app.add_typer(report_app, name="report")
     "mean and SD), W, p, n, the critical value and the decision, as the footnotes of Tables 3.2-3.5 do.\n\n"
     "Exit codes: 0 done, 2 bad input (missing columns, unknown condition or metric, too few pairs)."))
 def report_stats(
-    compare: Annotated[str, typer.Option("--compare", help="The two conditions, A,B (differences are A - B), "
-                                                           "e.g. fc,pd.")],
-    metric: Annotated[str, typer.Option("--metric", help="Metric to compare, e.g. ssrms_deg, rms_deg, "
-                                                         "rms_current_mA, final_fitness, ntti_s.")],
+    study: Annotated[Optional[Path], typer.Argument(help="A study file (protocols/studies/): run its declared "
+                                                         "comparisons over every trial tagged with it, instead of "
+                                                         "--compare and --metric.")] = None,
+    compare: Annotated[Optional[str], typer.Option("--compare", help="The two conditions, A,B (differences are "
+                                                                     "A - B), e.g. fc,pd.")] = None,
+    metric: Annotated[Optional[str], typer.Option("--metric", help="Metric to compare, e.g. ssrms_deg, rms_deg, "
+                                                                   "rms_current_mA, final_fitness, ntti_s.")] = None,
     table: Annotated[Optional[Path], typer.Option("--table", help="Long-format CSV table to analyse instead of "
                                                                    "the results files.")] = None,
     results: ResultsDir = Path("results"),
@@ -601,6 +700,14 @@ def report_stats(
     import json
     from .analysis.report import as_json, collect_sessions, markdown, pair, read_table, write_csv
     from .analysis.report import compare as run_compare
+    if study is not None:
+        if compare or metric or table is not None or protocol:
+            raise InputError("a study file declares its comparisons: leave out --compare, --metric, --table and "
+                             "--protocol")
+        _study_stats(study, results, json_out)
+        return
+    if not compare or not metric:
+        raise InputError("report stats needs a study file, or --compare A,B and --metric NAME")
     if test not in ("auto", "wilcoxon", "t"):
         raise InputError(f"--test {test!r}: use auto, wilcoxon or t")
     if table is not None:
@@ -623,6 +730,33 @@ def report_stats(
         typer.echo(json.dumps(as_json(paired, result), default=float))
         return
     console.print(escape(markdown(paired, result)), highlight=False)
+
+
+def _study_stats(study_path: Path, results: Path, json_out: bool) -> None:
+    """``report stats STUDY``: every declared comparison, per-leg tables, Holm-corrected p, a figure each."""
+    import json
+    from .analysis.report import markdown
+    from .analysis.study_report import paired_figure, study_comparisons
+    from .io.names import inside
+    from .protocol.study import load_study
+    study = load_study(study_path)
+    comparisons, notes = study_comparisons(study, results)
+    folder = inside(inside(results, "studies"), study.name)
+    figures = [paired_figure(c, study, folder / f"{c.table.metric}_{c.table.conditions[0]}-vs-"
+                                                f"{c.table.conditions[1]}.png") for c in comparisons]
+    if json_out:
+        typer.echo(json.dumps({"study": study.name, "sha256": study.sha256, "correction": study.correction,
+                               "comparisons": [c.as_json() for c in comparisons], "notes": notes,
+                               "figures": [str(f) for f in figures]}, default=float))
+        return
+    for c in comparisons:
+        console.print(escape(markdown(c.table, c.result)), highlight=False)
+        decision = "significant" if c.significant else "not significant"
+        console.print(escape(f"{study.correction}-corrected p = {c.p_corrected:.4g} over the study's "
+                             f"{len(comparisons)} comparison(s): {decision} at alpha {study.alpha:g}\n"))
+    for note in notes:
+        console.print(f"[yellow]note:[/] {escape(note)}")
+    console.print(escape(f"figures: {folder}/ ({len(figures)})"))
 
 
 @report_app.command("figures", help=(

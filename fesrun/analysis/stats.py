@@ -15,6 +15,8 @@ meant for the user.
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import asdict, dataclass
 from functools import lru_cache
 from typing import Literal
@@ -379,3 +381,22 @@ def compare_paired(a, b, names: tuple[str, str] = ("a", "b"), alpha: float = 0.0
     t_res = paired_t(a, b, alpha) if chosen == "t" else None
     return Comparison(names=names, test=chosen, reason=reason, alpha=alpha, shapiro=sw,
                       wilcoxon=wil, t_test=t_res)
+
+
+def holm(p_values) -> list[float]:
+    """Return Holm-Bonferroni adjusted p-values (Holm 1979), in the order given.
+
+    With the ``m`` p-values sorted, :math:`p_{(1)} \\le \\dots \\le p_{(m)}`, the adjusted value of the
+    ``i``-th is :math:`\\max_{j \\le i} \\min(1, (m - j + 1) p_{(j)})`; a test is significant at
+    ``alpha`` when its adjusted p is at most ``alpha``. NaN (a test that could not run) stays NaN
+    and does not count in ``m``.
+    """
+    p = [float(v) for v in p_values]
+    ranked = sorted((v, i) for i, v in enumerate(p) if math.isfinite(v))
+    m = len(ranked)
+    out = [math.nan] * len(p)
+    running = 0.0
+    for j, (value, i) in enumerate(ranked):
+        running = max(running, min(1.0, (m - j) * value))
+        out[i] = running
+    return out

@@ -59,6 +59,8 @@ class PreparedTrial:
     lock: SubjectLock | None = None  # the subject's lock, held from prepare to the end of the run
     plans: dict = field(default_factory=dict)          # step index -> StepPlan
     controllers: dict = field(default_factory=dict)    # closed-loop step index -> (Controller, its model Subject)
+    tags: dict = field(default_factory=dict)           # further session attributes (a study's: study, condition...)
+    plant_fitness: float = 1.0                         # the simulated muscle's fitness at the start (1: rested)
 
     @property
     def plant(self) -> Subject | None:
@@ -69,10 +71,10 @@ class PreparedTrial:
         """The engine's view of this session."""
         attrs = {"controller": self.controller, "leg": self.leg, "controller_settings": self.settings,
                  "controller_settings_source": self.settings_source, "subject_path": str(self.subject_path),
-                 "subject": subject_text(self.subject)}
-        return SessionSetup(self.subject.id, f"trial-{self.controller}", self.protocol, self.rig.description,
-                            RigInputs(self.limits, self.seed, realtime, self.rig.plant, self.subject.motor), self.rig.plant_path,
-                            self.results_dir, attrs)
+                 "subject": subject_text(self.subject), **self.tags}
+        inputs = RigInputs(self.limits, self.seed, realtime, self.rig.plant, self.subject.motor, self.plant_fitness)
+        return SessionSetup(self.subject.id, f"trial-{self.controller}", self.protocol, self.rig.description, inputs,
+                            self.rig.plant_path, self.results_dir, attrs)
 
 
 @dataclass
@@ -88,6 +90,7 @@ class TrialOutcome:
     warnings: list = field(default_factory=list)
     deadlines: dict = field(default_factory=dict)
     simulated: bool = True         # a virtual participant or an emulated rig gave these figures, not a person
+    plant_state: tuple | None = None   # a simulated plant's true state at the end (theta, theta_dot, a, mu)
 
 
 def controller_spec(name: str) -> ControllerSpec:
@@ -253,6 +256,7 @@ class TrialExperiment:
         self.by_name: dict = {}        # step name -> metrics, for steps that refer to earlier ones
         self.warnings: list[str] = []
         self.summary: dict = {}
+        self.plant_state: tuple | None = None
 
     def plan(self, step: Step) -> StepPlan:
         return self.prepared.plans[step.index]
@@ -273,6 +277,8 @@ class TrialExperiment:
         self.step_metrics[record.group] = self.by_name[step.name] = metrics
 
     def finish(self, rig: Rig, store: SessionStore) -> None:
+        plant = getattr(rig, "plant", None)           # (a simulated rig's: a study carries its fatigue over)
+        self.plant_state = plant.x if plant is not None else None
         self.summary = summary_metrics(self.step_metrics)
         store.set_attrs(metrics={"summary": self.summary, "steps": self.step_metrics})
 
@@ -291,7 +297,7 @@ def run_trial(prepared: PreparedTrial, realtime: bool = False, progress: Progres
         result = run_session(prepared.setup(realtime), experiment, progress)
     return TrialOutcome(prepared, result.results_path, experiment.summary, experiment.step_metrics,
                         result.clamp_counts, result.stale_marked, experiment.warnings, result.deadlines,
-                        result.simulated)
+                        result.simulated, experiment.plant_state)
 
 
 def _finite_or_none(value):

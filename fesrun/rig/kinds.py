@@ -62,6 +62,8 @@ class RigInputs:
         The participant's motor limits (their subject file's ``motor`` section): a rig's knee
         motor runs within the lower of these and its own (:meth:`fesrun.rig.motor.MotorLimits.for_person`);
         None: the motor gets no current.
+    plant_fitness : float
+        A simulated muscle's fitness at the start (1: rested; a study's next trial after a rest: less).
     """
 
     limits: StimulationLimits
@@ -69,6 +71,7 @@ class RigInputs:
     realtime: bool
     plant: Subject | None = None
     person_motor: MotorModel | None = None
+    plant_fitness: float = 1.0
 
 
 @dataclass(frozen=True)

@@ -38,9 +38,12 @@ class SimPlant:
         Largest RK4 step in s.
     fixture_speed_rad_s : float
         Peak speed of the arm when it moves to a new locked angle.
+    fitness : float
+        The muscle's fitness at the start (1: rested).
     """
 
-    def __init__(self, subject: Subject, substep_s: float = 1e-3, fixture_speed_rad_s: float = math.radians(90)):
+    def __init__(self, subject: Subject, substep_s: float = 1e-3, fixture_speed_rad_s: float = math.radians(90),
+                 fitness: float = 1.0):
         self.subject = subject
         self.params: LegParams = subject.leg_params()    # what moves (the shank, plus any added mass)
         self.knee = self.params.knee                      # the leg alone: sensors and rest angle
@@ -60,7 +63,7 @@ class SimPlant:
         self.added_mass_kg = 0.0
         self._move = None            # (t0, phi0, phi1, duration) of the arm's current move
         self._arm_state = (0.0, 0.0, 0.0)
-        self._x = np.array([shank_angle(self.rest_angle(), self.knee.theta_eq), 0.0, 0.0, 1.0])
+        self._x = np.array([shank_angle(self.rest_angle(), self.knee.theta_eq), 0.0, 0.0, float(fitness)])
         # the compiled model loads at its first call: here, not inside a realtime run's first sample
         core.rk4_free(self._x.copy(), 0.0, 0.0, substep_s, 0, self.params.vector)
         core.rk4_muscle(self._x.copy(), 0.0, substep_s, 0, self.params.vector)
@@ -209,6 +212,26 @@ class SimPlant:
             if not core.rk4_free(self._x, self.u, self.tau_ext_Nm + kt * mid + tau_f, h, 1, self.params.vector):
                 return False
         return True
+
+
+def rested_fitness(plant: Subject, activation: float, fitness: float, rest_s: float) -> float:
+    """Return the simulated muscle's fitness after ``rest_s`` of rest without stimulation (a study's rest).
+
+    The activation decays by eq. 2.6 (integrated with the plant's RK4 for its first 2 s, by then it is
+    gone), and the fitness recovers by eq. 3.6 with no activation, solved exactly:
+    :math:`\mu(t) = 1 - (1 - \mu_0)e^{-t/T_r}`. Without a fatigue model the fitness never moves.
+    """
+    if plant.fatigue is None or rest_s <= 0.0:
+        return fitness
+    x = np.array([0.0, 0.0, float(activation), float(fitness)])
+    first = min(rest_s, 2.0)
+    if plant.Ta:
+        m = max(1, math.ceil(first / 1e-3))
+        core.rk4_muscle(x, 0.0, first / m, m, plant.leg_params().vector)
+    else:
+        x[2] = 0.0
+        x[3] = 1.0 - (1.0 - x[3]) * math.exp(-first / plant.fatigue.T_r)
+    return float(1.0 - (1.0 - x[3]) * math.exp(-(rest_s - first) / plant.fatigue.T_r))
 
 
 class SimStimulator:
@@ -360,7 +383,8 @@ class SimClock:
 
 
 def make_sim_rig(plant_subject: Subject, config: SimRigConfig, limits: StimulationLimits,
-                 seed: int, realtime: bool = False, person_motor: MotorModel | None = None) -> Rig:
+                 seed: int, realtime: bool = False, person_motor: MotorModel | None = None,
+                 plant_fitness: float = 1.0) -> Rig:
     """Build a simulated rig around a virtual participant.
 
     Parameters
@@ -382,7 +406,7 @@ def make_sim_rig(plant_subject: Subject, config: SimRigConfig, limits: Stimulati
     # The rig's own ceiling and slew limit hold whatever the caller asked for.
     limits = StimulationLimits(max_mA=min(limits.max_mA, config.ceiling_mA),
                                slew_mA_per_s=min(limits.slew_mA_per_s, config.slew_mA_per_s))
-    plant = SimPlant(plant_subject, config.substep_s, math.radians(config.fixture_speed_deg_s))
+    plant = SimPlant(plant_subject, config.substep_s, math.radians(config.fixture_speed_deg_s), plant_fitness)
     calibration = Calibration(counts_per_rev=config.counts_per_rev, zero_counts=0, lever_m=config.lever_m)
     clock = SimClock(plant, realtime)
     device = SimStimulator(plant, config.quadriceps_channel, config.current_resolution_mA, config.channels)
@@ -399,7 +423,7 @@ def make_sim_rig(plant_subject: Subject, config: SimRigConfig, limits: Stimulati
               actuators=actuators,
               disturbance=SimDisturbance(plant),
               description={**config.as_dict(), "plant": plant_subject.id, "seed": seed, "realtime": realtime})
-    rig.plant = plant   # for tests and benchmarks only; the runner never looks
+    rig.plant = plant   # for tests, benchmarks and a study's carried-over fatigue; the runner never looks
     return rig
 
 
@@ -407,7 +431,8 @@ def open_sim_rig(description: SimRigConfig, inputs: RigInputs) -> Rig:
     """Build the simulated rig of a description around the run's virtual participant (``inputs.plant``)."""
     if inputs.plant is None:
         raise DeviceError("a simulated rig needs the virtual participant it simulates (a plant file)")
-    return make_sim_rig(inputs.plant, description, inputs.limits, inputs.seed, inputs.realtime, inputs.person_motor)
+    return make_sim_rig(inputs.plant, description, inputs.limits, inputs.seed, inputs.realtime, inputs.person_motor,
+                        inputs.plant_fitness)
 
 
 KIND = RigKind(name="sim", summary="the simulated rig: a virtual participant on a virtual leg-extension machine",

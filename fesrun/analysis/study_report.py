@@ -1,0 +1,84 @@
+"""The declared comparisons of a study over every trial tagged with it (``fesrun report stats STUDY``).
+
+Only trials of this study *version* count (the sha256 of the study file and its protocol, recorded
+with each trial: :mod:`fesrun.experiments.study`), per-leg means as section 3.5, each metric and pair
+of conditions the study declares, the study's test and alpha, and Holm's correction over all of the
+study's comparisons (every metric x pair: the family the study file declares) when it asks for it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..errors import InputError
+from ..experiments.study import study_sessions
+from ..protocol.study import Study
+from .report import MetricRow, PairedTable, _flatten, as_json, compare, pair
+from .stats import holm
+
+
+@dataclass
+class StudyComparison:
+    """One declared comparison: its per-leg table, the test's result and the corrected p-value."""
+
+    table: PairedTable
+    result: object                 # fesrun.analysis.stats.Comparison
+    p_corrected: float
+    significant: bool              # the corrected p (or the p without a correction) at most alpha
+
+    def as_json(self) -> dict:
+        out = as_json(self.table, self.result)
+        w = self.result.wilcoxon
+        out.update(W=w.W, p_corrected=self.p_corrected, significant=self.significant,
+                   significant_uncorrected=bool(self.result.significant))
+        return out
+
+
+def study_rows(study: Study, results_dir: str | Path) -> tuple[list[MetricRow], list[str]]:
+    """Return the complete trials of the study as metric rows (condition = the study's condition), and notes."""
+    rows, notes = [], []
+    for s in study_sessions(results_dir, study):
+        if s.status != "complete":
+            notes.append(f"{s.path}: status {s.status!r}; left out")
+            continue
+        rows.append(MetricRow(s.subject, s.leg, s.condition, _flatten(s.metrics), str(s.path), study.protocol.name))
+    if not rows:
+        raise InputError(f"{study.path}: no complete trial of this study (this version, sha256 "
+                         f"{study.sha256[:12]}) under {results_dir}; run it with `fesrun study run`")
+    return rows, notes
+
+
+def study_comparisons(study: Study, results_dir: str | Path) -> tuple[list[StudyComparison], list[str]]:
+    """Run every declared comparison (see the module docstring); return them in the study's order, and notes."""
+    rows, notes = study_rows(study, results_dir)
+    tables = [pair(rows, pair_, metric) for metric in study.metrics for pair_ in study.comparisons]
+    results = [compare(table, study.alpha, study.test) for table in tables]
+    p = [r.p for r in results]
+    corrected = holm(p) if study.correction == "holm" else p
+    out = [StudyComparison(t, r, c, bool(math.isfinite(c) and c <= study.alpha))
+           for t, r, c in zip(tables, results, corrected)]
+    return out, notes
+
+
+def paired_figure(comparison: StudyComparison, study: Study, path: Path) -> Path:
+    """Draw one comparison's per-leg means, a line per unit between the two conditions; save ``path`` (PNG)."""
+    from .plotting import DPI, new_figure
+    table = comparison.table
+    a, b = table.conditions
+    fig = new_figure(5.0)
+    ax = fig.add_subplot()
+    for (subject, leg), (va, vb) in zip(table.units, table.values):
+        ax.plot([0, 1], [va, vb], "o-", color="C0", alpha=0.8)
+        ax.annotate(f"{subject} {leg}".strip(), (1.02, vb), fontsize=7, va="center")
+    ax.set_xticks([0, 1], [a, b])
+    ax.set_xlim(-0.3, 1.4)
+    ax.set_ylabel(table.metric)
+    r = comparison.result
+    ax.set_title(f"{a} vs {b}: {table.metric}, n = {len(table.units)}, {r.test} p = {r.p:.3g}, "
+                 f"corrected {comparison.p_corrected:.3g} (W = {r.wilcoxon.W:g})", fontsize=9)
+    fig.suptitle(f"Study {study.name} -- per-leg means", fontsize=10)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=DPI)
+    return path
