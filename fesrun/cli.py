@@ -596,19 +596,19 @@ def study_run(
     console.print(escape(f"study {loaded.name}: {subject} {leg} (participant {plan.participant + 1}): "
                          f"{len(plan.done)} of {len(plan.order)} trials complete, {len(plan.missing)} to run"))
 
-    def before(i, of, condition, repetition, rest_s):
-        if rest_s and not outcome_is_simulated[0]:
+    def before(i, of, condition, repetition, rest_s, simulated):
+        what = f"trial {i + 1} of {of}: {condition}, repetition {repetition}"
+        if simulated:
+            console.print(escape(what + (f" (after {format_duration(rest_s)} of simulated rest)" if rest_s else "")))
+        else:                                   # a person: the rest on the wall clock, and the experimenter's go
             _rest_on_rig(rest_s)
-        console.print(escape(f"trial {i + 1} of {of}: {condition}, repetition {repetition}"
-                             + (f" (after {format_duration(rest_s)} of rest)" if rest_s else "")))
+            typer.prompt(f"{what}: press Enter to start it (Ctrl-C stops the study)", default="", show_default=False)
 
     def after(outcome):
-        outcome_is_simulated[0] = outcome.prepared.rig.simulated
         m = outcome.metrics
         console.print(escape(f"  {outcome.results_path.name}: " + ", ".join(
             f"{k} {m[k]:.4g}" for k in loaded.metrics if isinstance(m.get(k), float))))
 
-    outcome_is_simulated = [True]
     with protocol_progress(console, 0.0) as progress:
         run_study(study, subject, leg, subjects_dir=subjects, results_dir=results, rig_path=rig, plant_path=plant,
                   realtime=realtime, before_trial=before, after_trial=after, progress=progress)
@@ -616,13 +616,12 @@ def study_run(
 
 
 def _rest_on_rig(rest_s: float) -> None:
-    """On a real rig: wait the declared rest (stimulation is off), then ask the experimenter to go on."""
+    """On a real rig: wait the declared rest (stimulation is off between trials)."""
     import time
     end = time.monotonic() + rest_s
     while (left := end - time.monotonic()) > 0:
         console.print(escape(f"rest: {format_duration(left)} left"), end="\r")
         time.sleep(min(1.0, left))
-    typer.prompt("rest over; press Enter to start the next trial", default="", show_default=False)
 
 
 @study_app.command("status", help=(

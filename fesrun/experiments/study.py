@@ -117,13 +117,13 @@ class StudyOutcome:
 def run_study(study_path: str | Path, subject_id: str, leg: str, *, subjects_dir: str | Path = "subjects",
               results_dir: str | Path = "results", rig_path: str | Path | None = None,
               plant_path: str | Path | None = None, realtime: bool = False,
-              before_trial: Callable[[int, int, str, int, float], None] | None = None,
+              before_trial: Callable[[int, int, str, int, float, bool], None] | None = None,
               after_trial: Callable[[TrialOutcome], None] | None = None, progress=None) -> StudyOutcome:
     """Run the missing trials of ``subject_id``'s ``leg`` (see the module docstring).
 
-    ``before_trial(k, of, condition, repetition, rest_s)`` is called before each trial (the CLI prints
-    it; on a real rig it spends the rest and asks the experimenter to confirm); ``after_trial(outcome)``
-    after each. Every trial is prepared (checked, its controller built) before it runs: a bad
+    ``before_trial(k, of, condition, repetition, rest_s, simulated)`` is called before each trial, once it
+    is prepared (the CLI prints it; on a real rig, ``simulated`` False, it spends the rest and asks the
+    experimenter to confirm the trial); ``after_trial(outcome)`` after each. Every trial is prepared (checked, its controller built) before it runs: a bad
     condition stops the study before that trial stimulates anything (exit 2).
 
     Raises
@@ -150,7 +150,7 @@ def run_study(study_path: str | Path, subject_id: str, leg: str, *, subjects_dir
             fitness = rested_fitness(prepared.plant, activation, fitness, rest_s)
             prepared.plant_fitness = fitness
         if before_trial is not None:
-            before_trial(i, len(plan.missing), condition.name, repetition, rest_s)
+            before_trial(i, len(plan.missing), condition.name, repetition, rest_s, prepared.rig.simulated)
         last = run_trial(prepared, realtime=realtime, progress=progress)
         if last.plant_state is not None:
             activation, fitness = last.plant_state[2], last.plant_state[3]

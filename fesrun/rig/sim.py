@@ -215,7 +215,7 @@ class SimPlant:
 
 
 def rested_fitness(plant: Subject, activation: float, fitness: float, rest_s: float) -> float:
-    """Return the simulated muscle's fitness after ``rest_s`` of rest without stimulation (a study's rest).
+    r"""Return the simulated muscle's fitness after ``rest_s`` of rest without stimulation (a study's rest).
 
     The activation decays by eq. 2.6 (integrated with the plant's RK4 for its first 2 s, by then it is
     gone), and the fitness recovers by eq. 3.6 with no activation, solved exactly:
