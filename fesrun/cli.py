@@ -700,9 +700,9 @@ def report_stats(
     from .analysis.report import as_json, collect_sessions, markdown, pair, read_table, write_csv
     from .analysis.report import compare as run_compare
     if study is not None:
-        if compare or metric or table is not None or protocol:
-            raise InputError("a study file declares its comparisons: leave out --compare, --metric, --table and "
-                             "--protocol")
+        if compare or metric or table is not None or protocol or csv_out is not None or test != "auto" or alpha != 0.05:
+            raise InputError("a study file declares its comparisons, test and alpha: leave out --compare, --metric, "
+                             "--table, --protocol, --test, --alpha and --csv")
         _study_stats(study, results, json_out)
         return
     if not compare or not metric:
@@ -742,13 +742,17 @@ def _study_stats(study_path: Path, results: Path, json_out: bool) -> None:
     comparisons, notes = study_comparisons(study, results)
     folder = inside(inside(results, "studies"), study.name)
     figures = [paired_figure(c, study, folder / f"{c.table.metric}_{c.table.conditions[0]}-vs-"
-                                                f"{c.table.conditions[1]}.png") for c in comparisons]
+                                                f"{c.table.conditions[1]}.png") for c in comparisons
+               if c.result is not None]
     if json_out:
         typer.echo(json.dumps({"study": study.name, "sha256": study.sha256, "correction": study.correction,
                                "comparisons": [c.as_json() for c in comparisons], "notes": notes,
                                "figures": [str(f) for f in figures]}, default=float))
         return
     for c in comparisons:
+        if c.result is None:
+            console.print(escape(f"{c.table.metric}, {' vs '.join(c.table.conditions)}: not run ({c.reason})\n"))
+            continue
         console.print(escape(markdown(c.table, c.result)), highlight=False)
         decision = "significant" if c.significant else "not significant"
         console.print(escape(f"{study.correction}-corrected p = {c.p_corrected:.4g} over the study's "

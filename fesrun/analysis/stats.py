@@ -16,7 +16,6 @@ meant for the user.
 from __future__ import annotations
 
 import math
-
 from dataclasses import asdict, dataclass
 from functools import lru_cache
 from typing import Literal

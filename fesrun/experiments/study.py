@@ -16,21 +16,26 @@ the experimenter to confirm the next trial (stimulation is off between trials).
 from __future__ import annotations
 
 import hashlib
+import json
+import math
 from collections.abc import Callable
+from datetime import datetime, timezone
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import h5py
 
 from ..errors import InputError
-from ..io.names import check_id
+from ..io.atomic import write_atomic
+from ..io.locks import lock_subject
+from ..io.names import check_id, inside
 from ..io.store import decode_attr
 from ..protocol.study import Study, load_study, trial_order
 from ..rig.sim import rested_fitness
 from .trial import TrialOutcome, prepare_trial, run_trial
 
 STUDY_ATTRS = ("subject_id", "status", "leg", "study", "study_sha256", "study_condition", "study_repetition",
-               "study_position", "study_participant", "start_time", "metrics")
+               "study_position", "study_participant", "start_time", "end_time", "metrics", "plant_end_state")
 
 
 @dataclass(frozen=True)
@@ -46,6 +51,8 @@ class StudySession:
     status: str
     start_time: str
     metrics: dict
+    end_time: str = ""
+    plant_end_state: tuple | None = None     # a simulated trial's true end state (theta, theta_dot, a, mu)
 
 
 def study_sessions(results_dir: str | Path, study: Study) -> list[StudySession]:
@@ -62,16 +69,31 @@ def study_sessions(results_dir: str | Path, study: Study) -> list[StudySession]:
         out.append(StudySession(path, str(attrs["subject_id"]), str(attrs.get("leg", "")),
                                 str(attrs["study_condition"]), int(attrs["study_repetition"]),
                                 int(attrs.get("study_participant", 0)), str(attrs.get("status", "")),
-                                str(attrs.get("start_time", "")), (attrs.get("metrics") or {}).get("summary", {})))
+                                str(attrs.get("start_time", "")), (attrs.get("metrics") or {}).get("summary", {}),
+                                str(attrs.get("end_time", "")),
+                                tuple(attrs["plant_end_state"]) if attrs.get("plant_end_state") is not None else None))
     return out
 
 
-def participant_index(sessions: list[StudySession], subject_id: str) -> int:
-    """The participant's index in the study: recorded with their first trial, else the next free one."""
-    mine = [s.participant for s in sessions if s.subject == subject_id]
-    if mine:
-        return mine[0]
-    return len({s.subject for s in sessions})
+def participant_index(study: Study, results_dir: str | Path, subject_id: str) -> int:
+    """The participant's index in the study (for counterbalancing and their randomised orders).
+
+    Kept in ``RESULTS/studies/<study>/participants.json`` (subject -> index), written under a lock
+    the first time a participant runs the study: an index once given never changes and is never
+    given twice (the next one is the largest so far plus one), whichever participants start together
+    or whatever files are removed later.
+    """
+    folder = inside(inside(results_dir, "studies"), study.name)
+    folder.mkdir(parents=True, exist_ok=True)
+    registry = inside(folder, "participants.json")
+    with lock_subject(folder, "participants"):
+        known = json.loads(registry.read_text()) if registry.is_file() else {}
+        if not isinstance(known, dict) or not all(isinstance(v, int) for v in known.values()):
+            raise InputError(f"{registry}: not a mapping of subjects to indices; restore it or remove it")
+        if subject_id not in known:
+            known[subject_id] = max(known.values(), default=-1) + 1
+            write_atomic(registry, json.dumps(known, indent=1, sort_keys=True))
+    return known[subject_id]
 
 
 def trial_seed(study: Study, subject_id: str, leg: str, condition: str, repetition: int) -> int:
@@ -94,18 +116,42 @@ class StudyPlan:
     missing: list = field(default_factory=list)  # [(position, condition, repetition)] to run, in order
 
 
-def plan_study_run(study: Study, subject_id: str, leg: str, results_dir: str | Path) -> StudyPlan:
-    """Return the leg's trials, which are complete, and the missing ones in the declared order."""
+def plan_study_run(study: Study, subject_id: str, leg: str, results_dir: str | Path,
+                   index: int | None = None) -> StudyPlan:
+    """Return the leg's trials, which are complete, and the missing ones in the declared order.
+
+    ``index``: the participant's index, if known (else it is looked up, or given: :func:`participant_index`).
+    """
     check_id(subject_id)
     if leg not in study.legs:
         raise InputError(f"--leg {leg}: {study.path} runs the legs {', '.join(study.legs)}")
-    sessions = study_sessions(results_dir, study)
-    index = participant_index(sessions, subject_id)
+    sessions = [s for s in study_sessions(results_dir, study) if s.subject == subject_id]
+    if index is None:
+        index = participant_index(study, results_dir, subject_id)
+    recorded = {s.participant for s in sessions}
+    if recorded - {index}:
+        raise InputError(f"{subject_id}'s trials of study {study.name} record participant index(es) "
+                         f"{sorted(recorded)}, but the study's participants file gives {index}: the order would not "
+                         f"be the one run; restore RESULTS/studies/{study.name}/participants.json")
     order = trial_order(study, index, leg)
-    done = {(s.condition, s.repetition) for s in sessions
-            if s.subject == subject_id and s.leg == leg and s.status == "complete"}
+    done = {(s.condition, s.repetition) for s in sessions if s.leg == leg and s.status == "complete"}
     missing = [(k, c, r) for k, (c, r) in enumerate(order) if (c, r) not in done]
     return StudyPlan(study, subject_id, leg, index, order, done, missing)
+
+
+def last_trial(study: Study, results_dir: str | Path, subject_id: str, leg: str) -> StudySession | None:
+    """The leg's most recent trial of this study (any status), or None."""
+    mine = [s for s in study_sessions(results_dir, study) if s.subject == subject_id and s.leg == leg]
+    return max(mine, key=lambda s: s.start_time) if mine else None
+
+
+def _seconds_since(iso: str) -> float:
+    """Seconds from an ISO time (a session's end) to now; inf if it isn't one."""
+    try:
+        then = datetime.fromisoformat(iso)
+    except ValueError:
+        return math.inf
+    return (datetime.now(then.tzinfo or timezone.utc) - then).total_seconds()
 
 
 @dataclass
@@ -135,25 +181,47 @@ def run_study(study_path: str | Path, subject_id: str, leg: str, *, subjects_dir
     study = load_study(study_path)
     plan = plan_study_run(study, subject_id, leg, results_dir)
     outcome = StudyOutcome(plan)
-    fitness, activation, last = 1.0, 0.0, None          # a fresh invocation starts with a rested muscle
-    for i, (position, condition_name, repetition) in enumerate(plan.missing):
+
+    def prepare(condition, repetition):
+        return prepare_trial(condition.controller, subject_id, study.protocol.path, plant_path,
+                             trial_seed(study, subject_id, leg, condition.name, repetition), subjects_dir, results_dir,
+                             rig_path, dict(condition.settings), leg)
+
+    # Every condition is checked (settings, rig, controller built) before the first trial stimulates.
+    for condition in study.conditions:
+        checked = prepare(condition, 1)
+        if checked.lock is not None:
+            checked.lock.release()
+    # Where the last trial of this leg left the muscle, and how long ago it ended.
+    previous = last_trial(study, results_dir, subject_id, leg)
+    after_a_trial = previous is not None
+    state = previous.plant_end_state if previous is not None else None
+    since_s = _seconds_since(previous.end_time) if previous is not None else math.inf
+    total = len(plan.missing)
+    for i in range(total):
+        # again each time: another `study run` of this leg may have finished a trial meanwhile
+        plan_now = plan_study_run(study, subject_id, leg, results_dir, plan.participant)
+        if not plan_now.missing:
+            break
+        position, condition_name, repetition = plan_now.missing[0]
         condition = study.condition(condition_name)
-        rest_s = study.rest_between_s if last is not None else 0.0
-        tags = {"study": study.name, "study_sha256": study.sha256, "study_path": str(study.path),
-                "study_condition": condition.name, "study_repetition": repetition, "study_position": position,
-                "study_participant": plan.participant, "study_seed": study.seed}
-        prepared = prepare_trial(condition.controller, subject_id, study.protocol.path, plant_path,
-                                 trial_seed(study, subject_id, leg, condition.name, repetition), subjects_dir,
-                                 results_dir, rig_path, dict(condition.settings), leg)
-        prepared.tags = tags
-        if prepared.rig.simulated and last is not None and last.plant_state is not None:
-            fitness = rested_fitness(prepared.plant, activation, fitness, rest_s)
-            prepared.plant_fitness = fitness
+        prepared = prepare(condition, repetition)
+        prepared.tags = {"study": study.name, "study_sha256": study.sha256, "study_path": str(study.path),
+                         "study_condition": condition.name, "study_repetition": repetition,
+                         "study_position": position, "study_participant": plan.participant, "study_seed": study.seed}
+        if prepared.rig.simulated:
+            # simulated time: the declared rest after the last trial (a new run carries on from the last
+            # recorded end state; a trial stopped midway recorded none, and its fatigue is lost)
+            rest_s = study.rest_between_s if after_a_trial else 0.0
+            if state is not None:
+                prepared.plant_fitness = rested_fitness(prepared.plant, state[2], state[3], rest_s)
+        else:
+            # a person: what is left of the declared rest since the last trial ended
+            rest_s = max(0.0, study.rest_between_s - since_s) if after_a_trial else 0.0
         if before_trial is not None:
-            before_trial(i, len(plan.missing), condition.name, repetition, rest_s, prepared.rig.simulated)
+            before_trial(i, total, condition.name, repetition, rest_s, prepared.rig.simulated)
         last = run_trial(prepared, realtime=realtime, progress=progress)
-        if last.plant_state is not None:
-            activation, fitness = last.plant_state[2], last.plant_state[3]
+        after_a_trial, state, since_s = True, last.plant_state, 0.0
         outcome.trials.append(last)
         if after_trial is not None:
             after_trial(last)

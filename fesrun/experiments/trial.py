@@ -281,6 +281,8 @@ class TrialExperiment:
         self.plant_state = plant.x if plant is not None else None
         self.summary = summary_metrics(self.step_metrics)
         store.set_attrs(metrics={"summary": self.summary, "steps": self.step_metrics})
+        if self.plant_state is not None:              # the virtual participant's true end state (theta, theta_dot, a, mu)
+            store.set_attrs(plant_end_state=list(self.plant_state))
 
 
 def run_trial(prepared: PreparedTrial, realtime: bool = False, progress: ProgressFn | None = None) -> TrialOutcome:

@@ -34,8 +34,6 @@ import itertools
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
-
 from ..errors import ProtocolFileError
 from ..io.names import check_id
 from ..io.yamlio import Document, check_mapping, load_document
@@ -125,7 +123,7 @@ def _protocol_path(doc: Document, study_path: Path, name: str) -> Path:
             doc.fail(("protocol",), f"protocol: no built-in protocol {name!r}; the built-in ones are: "
                                     f"{', '.join(names)} (or name a file in the study's folder)")
         return path
-    folder = study_path.resolve().parent
+    folder = study_path.absolute().parent.resolve()     # (the folder the study file is named in, links and all)
     path = (folder / name).resolve()
     if folder != path and folder not in path.parents:
         doc.fail(("protocol",), f"protocol: {name!r} leaves the study's folder {folder}; name a built-in protocol "
@@ -248,9 +246,11 @@ def trial_order(study: Study, participant_index: int, leg: str) -> list[tuple[st
         names = names[shift:] + names[:shift]
     labels = [name for _ in range(study.repetitions) for name in names]
     if study.order == RANDOMISED:
-        digest = hashlib.sha256(f"{study.seed}/{participant_index}/{leg}".encode()).digest()
-        rng = np.random.default_rng(int.from_bytes(digest[:8], "little"))
-        labels = [labels[i] for i in rng.permutation(len(labels))]
+        # a shuffle of its own (sorting on a hash of the seed, participant, leg and place), so that the
+        # recorded seed gives the same order with any numpy version
+        def key(k: int) -> bytes:
+            return hashlib.sha256(f"{study.seed}/{participant_index}/{leg}/{k}".encode()).digest()
+        labels = [labels[k] for k in sorted(range(len(labels)), key=key)]
     seen: dict[str, int] = {}
     order = []
     for name in labels:                     # each condition's repetitions numbered in the order they run

@@ -217,14 +217,14 @@ class SimPlant:
 def rested_fitness(plant: Subject, activation: float, fitness: float, rest_s: float) -> float:
     r"""Return the simulated muscle's fitness after ``rest_s`` of rest without stimulation (a study's rest).
 
-    The activation decays by eq. 2.6 (integrated with the plant's RK4 for its first 2 s, by then it is
-    gone), and the fitness recovers by eq. 3.6 with no activation, solved exactly:
+    The activation decays by eq. 2.6 (integrated with the plant's RK4 for its first 2 s or 10 Ta, by
+    then it is gone), and the fitness recovers by eq. 3.6 with no activation, solved exactly:
     :math:`\mu(t) = 1 - (1 - \mu_0)e^{-t/T_r}`. Without a fatigue model the fitness never moves.
     """
     if plant.fatigue is None or rest_s <= 0.0:
         return fitness
     x = np.array([0.0, 0.0, float(activation), float(fitness)])
-    first = min(rest_s, 2.0)
+    first = min(rest_s, max(2.0, 10.0 * (plant.Ta or 0.0)))     # (by then the activation is gone: e^-10)
     if plant.Ta:
         m = max(1, math.ceil(first / 1e-3))
         core.rk4_muscle(x, 0.0, first / m, m, plant.leg_params().vector)
