@@ -87,3 +87,11 @@ def test_fixed_and_counterbalanced_orders(tmp_path):
     balanced = study(tmp_path, GOOD.replace("order: randomised", "order: counterbalanced"), "c.yaml")
     firsts = [trial_order(balanced, i, "RL")[0][0] for i in range(4)]
     assert firsts == ["fc", "pd", "fc", "pd"]         # each condition first equally often across participants
+
+
+def test_the_randomised_order_is_pinned_whatever_numpys_version(tmp_path):
+    """The shuffle is fesrun's own (a hash of seed, participant, leg and place): these orders are the
+    recorded seed's for good, so a study resumed after an upgrade keeps its order."""
+    s = study(tmp_path, GOOD)
+    assert trial_order(s, 0, "RL") == [("fc", 1), ("fc", 2), ("fc", 3), ("pd", 1), ("pd", 2), ("pd", 3)]
+    assert trial_order(s, 1, "LL") == [("pd", 1), ("fc", 1), ("fc", 2), ("fc", 3), ("pd", 2), ("pd", 3)]

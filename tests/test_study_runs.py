@@ -66,6 +66,14 @@ def invoke(*args):
     return CliRunner().invoke(app, [str(a) for a in args])
 
 
+def stop_before(k: int):
+    """A before_trial hook that presses Ctrl-C before the k-th trial (0-based) of a run starts."""
+    def before(i, *rest):
+        if i == k:
+            raise KeyboardInterrupt
+    return before
+
+
 def ssrms_from_file(path) -> float:
     """The steady-state RMS error (1-5 s) from the session file's raw columns."""
     with h5py.File(path) as f:
@@ -214,3 +222,53 @@ def test_a_bad_study_file_exits_2_at_its_line_before_anything_runs(tmp_path):
         assert result.exit_code == 2, result.output
         assert f"{study_path}:7:" in result.output.replace("\n", "") and "repetitions" in result.output
     assert not (tmp_path / "results").exists()
+
+
+def test_a_condition_that_cant_run_is_refused_before_the_first_trial_stimulates(tmp_path):
+    study_path = lab(tmp_path)
+    study_path.write_text(STUDY.replace("order: randomised", "order: fixed").replace(
+        "  fc: {controller: fc}\n  pd: {controller: pd}\n", "  pd: {controller: pd}\n  fc: {controller: fc}\n"))
+    subject = tmp_path / "subjects" / "P1.yaml"            # no fatigue model: pd runs, fc can't be built
+    text = subject.read_text()
+    subject.write_text(text[:text.index("fatigue:")])
+    result = invoke("study", "run", study_path, "P1", "--leg", "RL", "--subjects", tmp_path / "subjects",
+                    "--results", tmp_path / "results")
+    assert result.exit_code == 2 and "fc controller" in result.output
+    assert not list((tmp_path / "results").rglob("*.h5"))      # nothing ran, pd's first trial neither
+
+
+def test_participant_indices_are_never_given_twice(tmp_path):
+    study_path = lab(tmp_path)
+    kwargs = dict(subjects_dir=tmp_path / "subjects", results_dir=tmp_path / "results")
+    study = load_study(study_path)
+    one = dict(before_trial=stop_before(1))             # one trial each
+    for name in ("P1", "P2"):
+        with pytest.raises(KeyboardInterrupt):
+            run_study(study_path, name, "RL", **one, **kwargs)
+    shutil.rmtree(tmp_path / "results" / "P1")                # a participant's files removed
+    with pytest.raises(KeyboardInterrupt):
+        run_study(study_path, "P3", "RL", **one, **kwargs)
+    registry = json.loads((tmp_path / "results" / "studies" / study.name / "participants.json").read_text())
+    assert registry == {"P1": 0, "P2": 1, "P3": 2}
+    assert {s.subject: s.participant for s in study_sessions(tmp_path / "results", study)} == {"P2": 1, "P3": 2}
+
+
+def test_a_run_stopped_between_trials_resumes_as_if_never_stopped(tmp_path):
+    """On the simulator the next run starts from the last trial's recorded end state after the declared rest:
+    stopped before its third trial and run again, the study's figures are those of an uninterrupted run."""
+    def metrics_of(root):
+        study = load_study(root / "studies" / "s.yaml")
+        return sorted((s.condition, s.repetition, round(s.metrics["ssrms_deg"], 12))
+                      for s in study_sessions(root / "results", study) if s.status == "complete")
+    straight, stopped = tmp_path / "a", tmp_path / "b"
+    for root in (straight, stopped):
+        root.mkdir()
+        lab(root)
+    run_study(straight / "studies" / "s.yaml", "P1", "RL", subjects_dir=straight / "subjects",
+              results_dir=straight / "results")
+    kwargs = dict(subjects_dir=stopped / "subjects", results_dir=stopped / "results")
+    with pytest.raises(KeyboardInterrupt):                     # Ctrl-C while waiting for the third trial
+        run_study(stopped / "studies" / "s.yaml", "P1", "RL", **kwargs,
+                  before_trial=stop_before(2))
+    run_study(stopped / "studies" / "s.yaml", "P1", "RL", **kwargs)
+    assert metrics_of(stopped) == metrics_of(straight)
