@@ -163,7 +163,8 @@ def run_session(setup: SessionSetup, experiment: Experiment, progress: ProgressF
         raise
     # (the jitter means something only where the wall clock paces the loop: a real rig, --realtime)
     paced = setup.inputs.realtime or not RIG_KINDS[setup.rig.kind].simulated
-    runner = Runner(rig, store, protocol.sample_rate_Hz, progress=progress, paced=paced)
+    runner = Runner(rig, store, protocol.sample_rate_Hz, progress=progress, paced=paced,
+                    max_late_samples=getattr(setup.rig, "late_samples_to_stop", 5))
     late: list[np.ndarray] = []
     periods: list[np.ndarray] = []
     with guarded_run(rig, store), short_switch_interval(), no_collector_pauses(), locked_memory(paced) as memory:

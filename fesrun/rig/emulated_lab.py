@@ -132,17 +132,19 @@ class EmulatedLab:
         raw = round(reading.force_N / self.settings.N_per_unit + self.settings.offset)
         return reading.encoder_counts, raw
 
-    def rig_file(self, stale_ms: float | None = None) -> str:
+    def rig_file(self, stale_ms: float | None = None, late_samples_to_stop: int | None = None) -> str:
         """The text of a ``kind: serial`` rig file for these ports and this hardware (``stale_ms``: the sensors'
-        staleness limit, if not the default 50 ms)."""
+        staleness limit, if not the default 50 ms; ``late_samples_to_stop``: if not the default 5)."""
         s = self.settings
         stale = f"  stale_ms: {stale_ms:g}\n" if stale_ms is not None else ""
+        late = f"late_samples_to_stop: {late_samples_to_stop}\n" if late_samples_to_stop is not None else ""
         return (f"kind: serial\n"
                 f"stimulator: {{driver: rehastim2, port: {self.stimulator.port}, channel: {s.quadriceps_channel}}}\n"
                 f"sensors:\n  driver: board\n  port: {self.board.port}\n  encoder_counts_per_rev: {s.counts_per_rev}\n"
                 + stale +
                 f"  load_cell: {{N_per_unit: {s.N_per_unit}, offset: {s.offset}, moment_arm_m: {s.lever_m}}}\n"
                 f"experimenter: {{port: {self.experimenter.port}}}   # the lab's scripted experimenter\n"
+                + late
                 + (f"motor: {{driver: board, torque_constant_Nm_per_A: {s.motor_Nm_per_A}, "
                    f"max_current_A: {s.motor_max_current_A}}}\n" if s.motor_Nm_per_A is not None else ""))
 

@@ -82,6 +82,8 @@ SERIAL_RIG_KEYS = (
         help="port: the emulated lab's scripted experimenter; leave out for the person at fesrun's terminal"),
     Key("prompt_timeout_s", "number", default=300.0, lo=1.0, hi=3600.0,
         help="longest wait for the experimenter's answer (stimulation is off meanwhile), s"),
+    Key("late_samples_to_stop", "int", default=5, lo=1, hi=100,
+        help="consecutive samples later than one sample interval that stop a run (the loop's deadline)"),
     Key("lock_tolerance_deg", "number", default=3.0, lo=0.1, hi=20.0,
         help="how close to the angle asked a locked or held knee must read, deg"),
 )
@@ -107,6 +109,7 @@ class SerialRigConfig:
     motor: MotorLimits | None = None
     prompt_timeout_s: float = 300.0
     lock_tolerance_deg: float = 3.0
+    late_samples_to_stop: int = 5
     current_resolution_mA: float = float(sm2.CURRENT_RESOLUTION_mA)   # the RehaStim2's 2 mA steps
     kind: ClassVar[str] = "serial"
 
@@ -152,4 +155,5 @@ def make_serial_description(doc, values: dict) -> SerialRigConfig:
                            stale_ms=sensors["stale_ms"], ceiling_mA=values["ceiling_mA"],
                            slew_mA_per_s=values["slew_mA_per_s"], knee_limits_deg=(limits[0], limits[1]),
                            experimenter_port=experimenter, motor=motor, prompt_timeout_s=values["prompt_timeout_s"],
-                           lock_tolerance_deg=values["lock_tolerance_deg"])
+                           lock_tolerance_deg=values["lock_tolerance_deg"],
+                           late_samples_to_stop=values["late_samples_to_stop"])

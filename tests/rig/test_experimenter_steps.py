@@ -62,7 +62,7 @@ def test_locks_holds_and_drops_are_asked_for_and_the_fit_starts_at_the_real_rele
     subjects = p1_subjects
     (tmp_path / "hands.yaml").write_text(HOLDS_AND_DROPS)
     with EmulatedLab(plant) as lab:
-        (tmp_path / "rig.yaml").write_text(lab.rig_file(stale_ms=250))   # (not a staleness test: see test_serial_rig)
+        (tmp_path / "rig.yaml").write_text(lab.rig_file(stale_ms=250, late_samples_to_stop=50))   # (not a staleness test: see test_serial_rig)
         outcome = run_identify(prepare_identify("P1", tmp_path / "hands.yaml", subjects_dir=subjects,
                                                 results_dir=tmp_path / "results", rig_path=tmp_path / "rig.yaml"))
         asked = [what for _, what in lab.experimenter.device.log]
@@ -95,7 +95,7 @@ def test_taps_and_a_weight_are_asked_for_and_a_tap_by_hand_is_recorded_as_unmeas
     subjects = p1_subjects
     (tmp_path / "hands.yaml").write_text(TAPS_AND_WEIGHT)
     with EmulatedLab(load_subject(find_virtual_subject("P1"))) as lab:
-        (tmp_path / "rig.yaml").write_text(lab.rig_file(stale_ms=250))
+        (tmp_path / "rig.yaml").write_text(lab.rig_file(stale_ms=250, late_samples_to_stop=50))
         outcome = run_trial(prepare_trial("pd", "P1", tmp_path / "hands.yaml", subjects_dir=subjects,
                                           results_dir=tmp_path / "results", rig_path=tmp_path / "rig.yaml"))
         asked = [what for _, what in lab.experimenter.device.log]

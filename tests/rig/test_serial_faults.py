@@ -21,6 +21,9 @@ from fesrun.io.subjects import find_virtual_subject, load_subject
 from fesrun.rig.emulated_lab import EmulatedLab
 from fesrun.rig.lab_faults import EVENTS, LinkFaults
 
+# The runs that are not about the loop's deadline bear a pause of the machine (a loaded 2-core CI host
+# stalled 50 ms once): they stop after 50 late samples in a row, not the default 5.
+TOLERANT_LATE = 50
 SAMPLE_s = 0.01
 PROTOCOL = ("name: fault\nsample_rate_Hz: 100\nstimulation: {channel: 1, frequency_Hz: 35, pulse_width_us: 400, "
             "max_mA: 80}\nsteps:\n  - closed_loop: {name: regulation, duration_s: 4, set_points: [[0, 20]], "
@@ -99,7 +102,7 @@ def test_an_occasional_lost_acknowledgement_is_resent_and_the_run_completes(tmp_
     (tmp_path / "short.yaml").write_text(PROTOCOL.replace("duration_s: 4", "duration_s: 2")
                                          .replace("ssrms_s: [1, 4]", "ssrms_s: [1, 2]"))
     with EmulatedLab(load_subject(find_virtual_subject("P1"))) as lab:
-        (tmp_path / "rig.yaml").write_text(lab.rig_file())
+        (tmp_path / "rig.yaml").write_text(lab.rig_file(late_samples_to_stop=TOLERANT_LATE))
         count = {"n": 0}
 
         def lossy(packet):
@@ -121,7 +124,7 @@ def trial_through(tmp_path, subjects, faults: LinkFaults, duration_s: float = 2.
     (tmp_path / "short.yaml").write_text(PROTOCOL.replace("duration_s: 4", f"duration_s: {duration_s:g}")
                                          .replace("ssrms_s: [1, 4]", f"ssrms_s: [1, {duration_s:g}]"))
     with EmulatedLab(load_subject(find_virtual_subject("P1"))) as lab:
-        (tmp_path / "rig.yaml").write_text(lab.rig_file())
+        (tmp_path / "rig.yaml").write_text(lab.rig_file(late_samples_to_stop=TOLERANT_LATE))
         faults.apply(lab)
         prepared = prepare_trial("pd", "P1", tmp_path / "short.yaml", subjects_dir=subjects,
                                  results_dir=tmp_path / "results", rig_path=tmp_path / "rig.yaml")

@@ -169,7 +169,7 @@ def test_a_dca_trial_drives_the_board_motor_and_the_stimulator_through_the_drive
     shutil.copy(find_virtual_subject("SCI1"), subjects / "SCI1.yaml")
     (tmp_path / "hybrid.yaml").write_text(HYBRID_TRIAL)
     with EmulatedLab(plant, LabSettings(motor_Nm_per_A=6.0, motor_max_current_A=8.0)) as lab:
-        (tmp_path / "rig.yaml").write_text(lab.rig_file(stale_ms=250))    # (not a staleness test: see test_serial_rig)
+        (tmp_path / "rig.yaml").write_text(lab.rig_file(stale_ms=250, late_samples_to_stop=50))    # (not a staleness test: see test_serial_rig)
         outcome = run_trial(prepare_trial("dca", "SCI1", tmp_path / "hybrid.yaml", subjects_dir=subjects,
                                           results_dir=tmp_path / "results", rig_path=tmp_path / "rig.yaml"),
                             realtime=True)

@@ -19,15 +19,15 @@ def lab():
         yield emulated
 
 
-# These tests are not about a stalled stream (tests/rig/test_serial_faults.py is, at the default 50 ms): a pause
-# of the machine of about 100 ms (a loaded 2-core CI host) must not end their runs.
+# These tests are not about a stalled stream (tests/rig/test_serial_faults.py is, at the default 50 ms) nor about
+# the loop's deadline: a pause of the machine of about 100 ms (a loaded 2-core CI host) must not end their runs.
 TOLERANT_STALE_MS = 250
 
 
 @pytest.fixture
 def rig_file(lab, tmp_path):
     path = tmp_path / "rig.yaml"
-    path.write_text(lab.rig_file(stale_ms=TOLERANT_STALE_MS))
+    path.write_text(lab.rig_file(stale_ms=TOLERANT_STALE_MS, late_samples_to_stop=50))
     return path
 
 
