@@ -118,7 +118,6 @@ class ControlLink:
             cols[f"est_{name}"] = (np.float64, ESTIMATE_UNITS.get(name, ""), f"controller estimate: {name}")
         return cols
 
-
     def attrs(self) -> dict:
         """Return what the step's metrics need of the actuators, for the step's attributes.
 

@@ -32,6 +32,7 @@ from ..io.store import SessionStore
 from ..protocol.plans import StepPlan
 from ..protocol.schema import Step
 from ..rig.interfaces import Rig
+from ..rig.kinds import LATE_SAMPLES_TO_STOP
 from .guard import held_signals
 from .link import ControlLink, actuator_columns
 
@@ -55,7 +56,7 @@ class Runner:
     """
 
     def __init__(self, rig: Rig, store: SessionStore, sample_rate_Hz: float, progress: ProgressFn | None = None,
-                 max_late_samples: int = 5, paced: bool = False):
+                 max_late_samples: int = LATE_SAMPLES_TO_STOP, paced: bool = False):
         self.rig = rig
         self.store = store
         self.paced = paced          # the wall clock paces the loop: the store's writer keeps out of its samples

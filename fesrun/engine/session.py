@@ -26,7 +26,7 @@ from ..protocol.plans import StepPlan
 from ..protocol.schema import Protocol, Step
 from ..rig.factory import RIG_KINDS, open_rig
 from ..rig.interfaces import Rig
-from ..rig.kinds import RigDescription, RigInputs
+from ..rig.kinds import LATE_SAMPLES_TO_STOP, RigDescription, RigInputs
 from .guard import guarded_run, held_signals, take_deferred
 from .link import ControlLink
 from .realtime import locked_memory, no_collector_pauses, settle_collector, short_switch_interval
@@ -164,7 +164,7 @@ def run_session(setup: SessionSetup, experiment: Experiment, progress: ProgressF
     # (the jitter means something only where the wall clock paces the loop: a real rig, --realtime)
     paced = setup.inputs.realtime or not RIG_KINDS[setup.rig.kind].simulated
     runner = Runner(rig, store, protocol.sample_rate_Hz, progress=progress, paced=paced,
-                    max_late_samples=getattr(setup.rig, "late_samples_to_stop", 5))
+                    max_late_samples=getattr(setup.rig, "late_samples_to_stop", LATE_SAMPLES_TO_STOP))
     late: list[np.ndarray] = []
     periods: list[np.ndarray] = []
     with guarded_run(rig, store), short_switch_interval(), no_collector_pauses(), locked_memory(paced) as memory:

@@ -169,8 +169,9 @@ def run_study(study_path: str | Path, subject_id: str, leg: str, *, subjects_dir
 
     ``before_trial(k, of, condition, repetition, rest_s, simulated)`` is called before each trial, once it
     is prepared (the CLI prints it; on a real rig, ``simulated`` False, it spends the rest and asks the
-    experimenter to confirm the trial); ``after_trial(outcome)`` after each. Every trial is prepared (checked, its controller built) before it runs: a bad
-    condition stops the study before that trial stimulates anything (exit 2).
+    experimenter to confirm the trial); ``after_trial(outcome)`` after each. Every condition is prepared
+    (checked, its controller built) before the first trial: a bad one stops the study before anything
+    is stimulated (exit 2).
 
     Raises
     ------
@@ -219,7 +220,12 @@ def run_study(study_path: str | Path, subject_id: str, leg: str, *, subjects_dir
             # a person: what is left of the declared rest since the last trial ended
             rest_s = max(0.0, study.rest_between_s - since_s) if after_a_trial else 0.0
         if before_trial is not None:
-            before_trial(i, total, condition.name, repetition, rest_s, prepared.rig.simulated)
+            try:
+                before_trial(i, total, condition.name, repetition, rest_s, prepared.rig.simulated)
+            except BaseException:               # (stopped while resting or asked: the trial never runs)
+                if prepared.lock is not None:
+                    prepared.lock.release()
+                raise
         last = run_trial(prepared, realtime=realtime, progress=progress)
         after_a_trial, state, since_s = True, last.plant_state, 0.0
         outcome.trials.append(last)

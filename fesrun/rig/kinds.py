@@ -44,6 +44,11 @@ class RigDescription(Protocol):
         """The description as the session file records it (``kind`` included)."""
 
 
+LATE_SAMPLES_TO_STOP = 5
+"""Consecutive samples later than one sample interval that stop a wall-clock run, unless a rig's
+description says otherwise (a serial rig file's ``late_samples_to_stop``)."""
+
+
 @dataclass(frozen=True)
 class RigInputs:
     """What a run gives its rig when it opens it.

@@ -33,6 +33,7 @@ from ..actuators import KNEE_MOTOR, QUADRICEPS
 from ..devices import sciencemode2 as sm2
 from ..io.yamlio import check_mapping
 from ..settings import Key
+from .kinds import LATE_SAMPLES_TO_STOP
 from .motor import MotorLimits
 
 STIMULATOR_KEYS = (
@@ -82,7 +83,7 @@ SERIAL_RIG_KEYS = (
         help="port: the emulated lab's scripted experimenter; leave out for the person at fesrun's terminal"),
     Key("prompt_timeout_s", "number", default=300.0, lo=1.0, hi=3600.0,
         help="longest wait for the experimenter's answer (stimulation is off meanwhile), s"),
-    Key("late_samples_to_stop", "int", default=5, lo=1, hi=100,
+    Key("late_samples_to_stop", "int", default=LATE_SAMPLES_TO_STOP, lo=1, hi=100,
         help="consecutive samples later than one sample interval that stop a run (the loop's deadline)"),
     Key("lock_tolerance_deg", "number", default=3.0, lo=0.1, hi=20.0,
         help="how close to the angle asked a locked or held knee must read, deg"),
@@ -109,7 +110,7 @@ class SerialRigConfig:
     motor: MotorLimits | None = None
     prompt_timeout_s: float = 300.0
     lock_tolerance_deg: float = 3.0
-    late_samples_to_stop: int = 5
+    late_samples_to_stop: int = LATE_SAMPLES_TO_STOP
     current_resolution_mA: float = float(sm2.CURRENT_RESOLUTION_mA)   # the RehaStim2's 2 mA steps
     kind: ClassVar[str] = "serial"
 

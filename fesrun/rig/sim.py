@@ -225,12 +225,8 @@ def rested_fitness(plant: Subject, activation: float, fitness: float, rest_s: fl
         return fitness
     x = np.array([0.0, 0.0, float(activation), float(fitness)])
     first = min(rest_s, max(2.0, 10.0 * (plant.Ta or 0.0)))     # (by then the activation is gone: e^-10)
-    if plant.Ta:
-        m = max(1, math.ceil(first / 1e-3))
-        core.rk4_muscle(x, 0.0, first / m, m, plant.leg_params().vector)
-    else:
-        x[2] = 0.0
-        x[3] = 1.0 - (1.0 - x[3]) * math.exp(-first / plant.fatigue.T_r)
+    m = max(1, math.ceil(first / 1e-3))
+    core.rk4_muscle(x, 0.0, first / m, m, plant.leg_params().vector)   # (Ta = 0: the core sets a = u = 0)
     return float(1.0 - (1.0 - x[3]) * math.exp(-(rest_s - first) / plant.fatigue.T_r))
 
 
